@@ -1,0 +1,73 @@
+#!/usr/bin/env bash
+# Idempotent project setup:
+#   1. create .venv/ (python3 -m venv) if missing,
+#   2. pip install the pinned requirements.txt unless a stamp says it is unchanged,
+#   3. colcon build the workspace (src/) into build/ install/ log/ unless nothing changed.
+# Environment: PYTHON (interpreter for the venv, default python3),
+#              FORCE_BUILD=1 (always run colcon build), FORCE_PIP=1 (always run pip).
+set -euo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+VENV="$ROOT/.venv"
+log() { printf '[setup] %s\n' "$*"; }
+
+# 1. virtual environment
+if [ ! -x "$VENV/bin/python" ]; then
+    log "creating .venv with ${PYTHON:-python3}"
+    "${PYTHON:-python3}" -m venv "$VENV"
+fi
+# colcon must never crawl into the venv
+[ -e "$VENV/COLCON_IGNORE" ] || touch "$VENV/COLCON_IGNORE"
+
+# 2. pinned requirements
+req_stamp="$VENV/.requirements.sha256"
+req_hash="$( { sha256sum requirements.txt; "$VENV/bin/python" -VV; } | sha256sum | cut -d' ' -f1)"
+if [ "${FORCE_PIP:-0}" = 1 ] || [ "$(cat "$req_stamp" 2>/dev/null || true)" != "$req_hash" ]; then
+    log "installing requirements.txt into .venv (this can take a minute)"
+    if ! "$VENV/bin/python" -m pip install -q --disable-pip-version-check -r requirements.txt \
+            > "$VENV/pip-install.log" 2>&1; then
+        cat "$VENV/pip-install.log" >&2
+        log "pip install FAILED (full output: .venv/pip-install.log)"
+        exit 1
+    fi
+    printf '%s\n' "$req_hash" > "$req_stamp"
+else
+    log "requirements unchanged, skipping pip"
+fi
+
+# 3. colcon build (symlink install: Python sources are used in place, so only changes
+#    to the package metadata, launch/ or config/ files need a rebuild)
+# shellcheck disable=SC1091
+source "$VENV/bin/activate"
+build_stamp="$ROOT/install/.formation_control_build.sha256"
+build_hash="$(
+    {
+        cat "$req_stamp"
+        find src config \( -name __pycache__ -o -name '*.egg-info' \) -prune -o \
+            \( -name setup.py -o -name setup.cfg -o -name package.xml -o -path '*/resource/*' \
+               -o -path '*/launch/*' -o -path 'config/*' -o -type d \) -print | LC_ALL=C sort
+        find src config -path '*/__pycache__' -prune -o \
+            \( -name setup.py -o -name setup.cfg -o -name package.xml \
+               -o -path '*/launch/*' -o -path 'config/*' \) -type f -print0 \
+            | LC_ALL=C sort -z | xargs -0 -r sha256sum
+    } | sha256sum | cut -d' ' -f1
+)"
+# (package.xml being a symlink shows the install space is still a symlink install)
+if [ "${FORCE_BUILD:-0}" != 1 ] && [ -f install/setup.bash ] \
+        && [ -L install/formation_control/share/formation_control/package.xml ] \
+        && [ "$(cat "$build_stamp" 2>/dev/null || true)" = "$build_hash" ]; then
+    log "workspace unchanged, skipping colcon build"
+else
+    log "colcon build (symlink install) -> build/ install/ log/"
+    mkdir -p log
+    if ! colcon --log-base log build --base-paths src --build-base build --install-base install \
+            --symlink-install --event-handlers console_cohesion- summary- status- \
+            > log/colcon_build.out 2>&1 < /dev/null; then
+        cat log/colcon_build.out >&2
+        log "colcon build FAILED (full output: log/colcon_build.out)"
+        exit 1
+    fi
+    printf '%s\n' "$build_hash" > "$build_stamp"
+fi
+log "done"

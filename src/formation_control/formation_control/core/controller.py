@@ -1,0 +1,218 @@
+"""Distributed adaptive internal-model controller (23) with error variables (15)-(17).
+
+A :class:`Controller` holds the constant data of a *group* of ``n`` robots
+with identical shapes (exosystem dimension ``m``, parameter count ``p``) and
+evaluates, for all of them at once,
+
+* the error variables ``Z = ν + A(φ) z̃``, ``V = -A(φ) z̃`` (15)-(16) with
+  ``A_i(φ_i) z̃ = λ_z (M_i⁰)⁻¹ G_i(φ_i) Σ_l b_il z̃_l``;
+* ``V̇`` analytically from measured quantities: ``V̇_i = -λ_z (M_i⁰)⁻¹
+  (Ġ_i s_i + G_i ṡ_i)`` with ``s_i = Σ_l b_il z̃_l``, ``ṡ_i = Σ_l b_il ż_l`` and
+  ``Ġ_i = v_a,i ∂G_i/∂φ``;
+* ``ū = Ψ(T⁰)⁻¹ η - l₂₃(Z) - K_Z Z - ρ ξ̂ = -R₀ a - K_Z Z - ρ ξ̂`` (23) with
+  ``a = N M⁰ Z - η`` (so ``l₂₃(Z) = R₀ N M⁰ Z``), and ``u = ū + M⁰ V̇`` (17);
+* ``η̇ = H η + N ū + P₀(Z)``, ``P₀ = -H N M⁰ Z``;
+  ``ζ̇ = H ζ + P₁(V̇, Z)``, ``P₁ = H N M¹(Z) - N F₁(V̇)``;
+  ``ξ̂̇ = Γ ρᵀ Z`` while adaptation is on (23).
+
+Robot ``i``'s inputs are its own ``ν_i``, ``φ_i`` and the relative positions
+and velocities of its incident edges (through ``s_i``, ``ṡ_i``), nothing else.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+__all__ = ["Controller", "ControllerState", "ControlOutput", "error_variables", "incidence_sum"]
+
+
+def _mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Batched matrix-vector product ``(n, a, b) × (n, b) -> (n, a)``."""
+    return (A @ x[:, :, None])[:, :, 0]
+
+
+def incidence_sum(signs, values, offsets=None) -> np.ndarray:
+    """``Σ_l b_il (x_l - x_l*)`` for one robot: ``signs (E,)``, ``values (E, 2)``.
+
+    ``offsets`` (``(E, 2)``, e.g. ``z_l*``) are subtracted first.  This is the
+    only way edge data enter the controller.
+    """
+    values = np.asarray(values, dtype=float)
+    if offsets is not None:
+        values = values - offsets
+    return np.asarray(signs, dtype=float) @ values
+
+
+def error_variables(nu, phi, s, sdot, M0, d_ac, lambda_z) -> tuple[np.ndarray, np.ndarray]:
+    """``Z`` (15) and ``V̇`` for ``nu (n,2)``, ``phi (n,)``, ``s, sdot (n,2)``.
+
+    ``V = -A(φ) z̃ = -λ_z (M⁰)⁻¹ G(φ) s`` and
+    ``V̇ = -λ_z (M⁰)⁻¹ (Ġ(φ) s + G(φ) ṡ)`` with ``Ġ = v_a ∂G/∂φ``; ``M0 (n, 2)``.
+    """
+    c, sn = np.cos(phi), np.sin(phi)
+    w = nu[:, 1]
+    s1, s2 = s[:, 0], s[:, 1]
+    sd1, sd2 = sdot[:, 0], sdot[:, 1]
+    g = lambda_z / M0
+    Gs = np.stack((c * s1 + sn * s2, d_ac * (c * s2 - sn * s1)), axis=1)
+    Z = nu + g * Gs
+    Gdot_s_plus_G_sdot = np.stack(
+        (
+            w * (c * s2 - sn * s1) + c * sd1 + sn * sd2,
+            d_ac * (-w * (c * s1 + sn * s2) + c * sd2 - sn * sd1),
+        ),
+        axis=1,
+    )
+    return Z, -g * Gdot_s_plus_G_sdot
+
+
+@dataclass
+class ControllerState:
+    """Dynamic states of the controller of a group: ``η, ζ (n, m)``, ``ξ̂ (n, p)``."""
+
+    eta: np.ndarray
+    zeta: np.ndarray
+    xi_hat: np.ndarray
+
+    def copy(self) -> ControllerState:
+        return ControllerState(self.eta.copy(), self.zeta.copy(), self.xi_hat.copy())
+
+
+@dataclass
+class ControlOutput:
+    """What one evaluation of (23) produces for a group (all ``(n, ·)``)."""
+
+    u: np.ndarray
+    ubar: np.ndarray
+    Z: np.ndarray
+    Vdot: np.ndarray
+    rho: np.ndarray
+    eta_input: np.ndarray  # N ū + P₀(Z)
+    zeta_input: np.ndarray  # P₁(V̇, Z)
+
+
+class Controller:
+    """Controller (23) for a group of ``n`` robots.
+
+    Parameters (leading axis ``n`` everywhere)
+    ------------------------------------------
+    M0 : ``(n, 2)`` nominal ``(m_i⁰, I_i⁰)``.
+    kappa : ``(n,)`` inertia share of the mismatch, ``I_i = I_i⁰ + κ_i δ_i``.
+    d_ac : ``(n,)`` front-point distance.
+    lambda_z : scalar gain ``λ_z > 0`` of ``A(φ)``.
+    H, N : ``(n, m, m)``, ``(n, m, 2)`` internal model (A0-A2).
+    K_Z : ``(n, 2, 2)`` positive definite.
+    Gamma : ``(n, p, p)`` positive definite adaptation gain.
+    R0 : ``(n, 2, m)`` ``Ψ_i (T_i⁰)⁻¹``.
+    Ca, Cb : ``(n, p, 2, m)``, cF : ``(n, p)`` regressor tensors of the
+    parametrization (:mod:`.parametrization`).
+    """
+
+    def __init__(self, *, M0, kappa, d_ac, lambda_z, H, N, K_Z, Gamma, R0, Ca, Cb, cF):
+        self.M0 = np.asarray(M0, float)
+        self.kappa = np.asarray(kappa, float)
+        self.d_ac = np.asarray(d_ac, float)
+        self.lambda_z = float(lambda_z)
+        self.H = np.asarray(H, float)
+        self.N = np.asarray(N, float)
+        self.K_Z = np.asarray(K_Z, float)
+        self.Gamma = np.asarray(Gamma, float)
+        self.R0 = np.asarray(R0, float)
+        n, m = self.H.shape[:2]
+        p = np.asarray(cF).shape[1]
+        self.n, self.m, self.p = n, m, p
+        self.m1 = np.stack((np.ones(n), self.kappa), axis=1)  # M¹(s) = s * m1
+        self.NM0 = self.N * self.M0[:, None, :]
+        self.HN = self.H @ self.N
+        self.HNM0 = self.HN * self.M0[:, None, :]
+        # ρ = Ca·a + Cb·b + cF F₁ as two matrix products: (n, 2p, m) @ (n, m)
+        self._Ca = np.asarray(Ca, float).transpose(0, 2, 1, 3).reshape(n, 2 * p, m)
+        self._Cb = np.asarray(Cb, float).transpose(0, 2, 1, 3).reshape(n, 2 * p, m)
+        self._cF = np.asarray(cF, float)
+        self._disc: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+    # ------------------------------------------------------------------ state
+    def initial_state(self, eta=None, zeta=None, xi_hat=None) -> ControllerState:
+        z = np.zeros((self.n, self.m))
+        return ControllerState(
+            eta=z.copy() if eta is None else np.array(eta, float).reshape(self.n, self.m),
+            zeta=z.copy() if zeta is None else np.array(zeta, float).reshape(self.n, self.m),
+            xi_hat=np.zeros((self.n, self.p))
+            if xi_hat is None
+            else np.array(xi_hat, float).reshape(self.n, self.p),
+        )
+
+    # ----------------------------------------------------------------- output
+    def error_variables(self, nu, phi, s, sdot) -> tuple[np.ndarray, np.ndarray]:
+        """``Z`` (15) and ``V̇`` of the group (see :func:`error_variables`)."""
+        return error_variables(nu, phi, s, sdot, self.M0, self.d_ac, self.lambda_z)
+
+    def output(self, state: ControllerState, nu, phi, s, sdot) -> ControlOutput:
+        """Evaluate (23) for the group; see the module docstring for the formulas."""
+        Z, Vdot = self.error_variables(nu, phi, s, sdot)
+        M1Z = Z * self.m1
+        M1Vd = Vdot * self.m1
+        a = _mv(self.NM0, Z) - state.eta
+        b = state.zeta + _mv(self.N, M1Z)
+        rho = self.regressor(a, b, -M1Vd)
+        ubar = -_mv(self.R0, a) - _mv(self.K_Z, Z) - _mv(rho, state.xi_hat)
+        u = ubar + self.M0 * Vdot
+        eta_input = _mv(self.N, ubar) - _mv(self.HNM0, Z)
+        zeta_input = _mv(self.HN, M1Z) + _mv(self.N, M1Vd)
+        return ControlOutput(u, ubar, Z, Vdot, rho, eta_input, zeta_input)
+
+    def regressor(self, a, b, F1) -> np.ndarray:
+        """``ρ (n, 2, p)`` from ``a, b (n, m)`` and ``F₁ (n, 2)``."""
+        n, p = self.n, self.p
+        rho = (_mv(self._Ca, a) + _mv(self._Cb, b)).reshape(n, 2, p)
+        return rho + F1[:, :, None] * self._cF[:, None, :]
+
+    # -------------------------------------------------------------- dynamics
+    def derivative(
+        self, state: ControllerState, out: ControlOutput, adaptation: bool
+    ) -> ControllerState:
+        """Continuous-time right-hand side of (23)."""
+        eta_dot = _mv(self.H, state.eta) + out.eta_input
+        zeta_dot = _mv(self.H, state.zeta) + out.zeta_input
+        if adaptation:
+            xi_dot = _mv(self.Gamma, (out.rho.transpose(0, 2, 1) @ out.Z[:, :, None])[:, :, 0])
+        else:
+            xi_dot = np.zeros_like(state.xi_hat)
+        return ControllerState(eta_dot, zeta_dot, xi_dot)
+
+    def discretization(self, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """ZOH-exact ``(Ad, Bd)`` with ``Ad = e^{Hh}``, ``Bd = ∫₀ʰ e^{Hs} ds``."""
+        if h not in self._disc:
+            m = self.m
+            Ad = np.empty_like(self.H)
+            Bd = np.empty_like(self.H)
+            for i in range(self.n):
+                blk = np.zeros((2 * m, 2 * m))
+                blk[:m, :m] = self.H[i] * h
+                blk[:m, m:] = np.eye(m) * h
+                E = scipy.linalg.expm(blk)
+                Ad[i], Bd[i] = E[:m, :m], E[:m, m:]
+            self._disc[h] = (Ad, Bd)
+        return self._disc[h]
+
+    def update(
+        self, state: ControllerState, out: ControlOutput, h: float, adaptation: bool
+    ) -> ControllerState:
+        """Advance the controller states by one sample ``h`` (the sampled scheme).
+
+        ``η`` and ``ζ`` use the exact zero-order-hold discretization of their
+        linear dynamics with the inputs held over the sample; ``ξ̂`` an explicit
+        Euler step of ``ξ̂̇ = Γ ρᵀ Z`` (only while adaptation is on).
+        """
+        Ad, Bd = self.discretization(h)
+        eta = _mv(Ad, state.eta) + _mv(Bd, out.eta_input)
+        zeta = _mv(Ad, state.zeta) + _mv(Bd, out.zeta_input)
+        if adaptation:
+            grad = (out.rho.transpose(0, 2, 1) @ out.Z[:, :, None])[:, :, 0]
+            xi_hat = state.xi_hat + h * _mv(self.Gamma, grad)
+        else:
+            xi_hat = state.xi_hat
+        return ControllerState(eta, zeta, xi_hat)

@@ -1,0 +1,468 @@
+"""Scenario files: one YAML document describes robots, graph, formation,
+exosystems, gains and schedule for any number of robots (docs/scenario.md).
+
+:func:`load_scenario` validates everything on load and raises
+:class:`ScenarioError` whose message is one line naming the offending key.
+"""
+
+from __future__ import annotations
+
+import ast
+import copy
+import math
+import operator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from .exosystem import ExosystemError, check_assumptions, phi_matrix
+from .graph import Graph, GraphError
+from .parametrization import Parametrization, make_parametrization
+
+__all__ = ["Scenario", "RobotSpec", "Schedule", "ScenarioError", "load_scenario", "parse_scenario"]
+
+SCHEMA = "formation_control/scenario/v1"
+
+
+class ScenarioError(ValueError):
+    """Invalid scenario; ``str(err)`` is one line that names the key."""
+
+
+# --------------------------------------------------------------------------- specs
+@dataclass
+class RobotSpec:
+    """One robot: nominal model, true mismatch, exosystem, internal model, gains."""
+
+    name: str
+    mass: float  # nominal m⁰
+    inertia: float  # nominal I⁰
+    d_ac: float
+    delta: float  # true mismatch from the mismatch time on
+    inertia_ratio: float  # κ: I = I⁰ + κ δ
+    initial_pose: np.ndarray  # (3,)
+    initial_velocity: np.ndarray  # (2,)
+    frequencies: np.ndarray  # (k,) nominal f
+    sigma: np.ndarray  # (k,) frequency mismatch from the mismatch time on
+    bias: bool
+    Psi: np.ndarray  # (2, m)
+    w0: np.ndarray  # (m,)
+    H: np.ndarray  # (m, m)
+    N: np.ndarray  # (m, 2)
+    K_Z: np.ndarray  # (2, 2)
+    Gamma: np.ndarray  # (p, p)
+    eta0: np.ndarray
+    zeta0: np.ndarray
+    xi_hat0: np.ndarray
+    parametrization: Parametrization = field(repr=False)
+
+    @property
+    def dim(self) -> int:
+        return int(self.H.shape[0])
+
+    @property
+    def M0(self) -> np.ndarray:
+        return np.array([self.mass, self.inertia])
+
+    def true_mass(self, mismatched: bool) -> np.ndarray:
+        """``(m_i, I_i)``: nominal before the mismatch, ``m⁰ + δ, I⁰ + κδ`` after."""
+        dl = self.delta if mismatched else 0.0
+        return np.array([self.mass + dl, self.inertia + self.inertia_ratio * dl])
+
+    def true_frequencies(self, mismatched: bool) -> np.ndarray:
+        return self.frequencies + (self.sigma if mismatched else 0.0)
+
+    def true_parameters(self, mismatched: bool) -> np.ndarray:
+        """The true ``ξ_i`` of the parametrization (zero before the mismatch)."""
+        if not mismatched:
+            return self.parametrization.true_parameters(0.0, np.zeros_like(self.sigma))
+        return self.parametrization.true_parameters(self.delta, self.sigma)
+
+
+@dataclass
+class Schedule:
+    mismatch_time: float
+    adaptation_time: float
+    duration: float
+
+
+@dataclass
+class Scenario:
+    name: str
+    description: str
+    robots: list[RobotSpec]
+    graph: Graph
+    lambda_z: float
+    parametrization: str
+    rate: float
+    log_rate: float
+    schedule: Schedule
+    rtol: float
+    atol: float
+    path: str = ""
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.robots)
+
+    def robot_index(self, name: str) -> int:
+        for i, r in enumerate(self.robots):
+            if r.name == name:
+                return i
+        names = ", ".join(r.name for r in self.robots)
+        raise ScenarioError(f"robot_id {name!r} is not in the scenario (robots: {names})")
+
+
+# ------------------------------------------------------------------ value parsing
+_OPS = {
+    ast.Add: operator.add,
+    ast.Sub: operator.sub,
+    ast.Mult: operator.mul,
+    ast.Div: operator.truediv,
+    ast.Pow: operator.pow,
+    ast.USub: operator.neg,
+    ast.UAdd: operator.pos,
+}
+
+
+def _eval_expr(text: str) -> float:
+    """Evaluate a tiny arithmetic expression such as ``pi/2`` or ``-pi`` safely."""
+
+    def ev(node):
+        if isinstance(node, ast.Expression):
+            return ev(node.body)
+        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)):
+            return float(node.value)
+        if isinstance(node, ast.Name) and node.id == "pi":
+            return math.pi
+        if isinstance(node, ast.BinOp) and type(node.op) in _OPS:
+            return _OPS[type(node.op)](ev(node.left), ev(node.right))
+        if isinstance(node, ast.UnaryOp) and type(node.op) in _OPS:
+            return _OPS[type(node.op)](ev(node.operand))
+        raise ValueError(text)
+
+    return ev(ast.parse(text, mode="eval"))
+
+
+def _num(value: Any, key: str) -> float:
+    if isinstance(value, bool):
+        raise ScenarioError(f"{key}: expected a number (got {value!r})")
+    if isinstance(value, (int, float)):
+        x = float(value)
+    elif isinstance(value, str):
+        try:
+            x = _eval_expr(value)
+        except (ValueError, SyntaxError, ZeroDivisionError, OverflowError):
+            raise ScenarioError(f"{key}: expected a number (got {value!r})") from None
+    else:
+        raise ScenarioError(f"{key}: expected a number (got {value!r})")
+    if not math.isfinite(x):
+        raise ScenarioError(f"{key}: must be finite (got {value!r})")
+    return x
+
+
+def _array(value: Any, key: str, shape: tuple | None = None) -> np.ndarray:
+    def conv(v, k):
+        if isinstance(v, list):
+            return [conv(e, f"{k}[{j}]") for j, e in enumerate(v)]
+        return _num(v, k)
+
+    data = conv(value, key)
+    try:
+        arr = np.array(data, dtype=float)
+    except ValueError:
+        raise ScenarioError(f"{key}: ragged array") from None
+    if shape is not None:
+        want = tuple(shape)
+        if arr.shape != want:
+            raise ScenarioError(f"{key}: expected shape {want} (got {arr.shape})")
+    return arr
+
+
+def _positive(x: float, key: str) -> float:
+    if x <= 0:
+        raise ScenarioError(f"{key}: must be > 0 (got {x:g})")
+    return x
+
+
+def _pos_def(A: np.ndarray, key: str) -> np.ndarray:
+    sym = 0.5 * (A + A.T)
+    if np.abs(A - A.T).max() > 1e-12 * max(1.0, np.abs(A).max()):
+        raise ScenarioError(f"{key}: must be symmetric")
+    if np.linalg.eigvalsh(sym).min() <= 0:
+        raise ScenarioError(f"{key}: must be positive definite")
+    return sym
+
+
+def _check_keys(mapping: Any, allowed: set[str], key: str, required: set[str] = frozenset()):
+    if not isinstance(mapping, dict):
+        raise ScenarioError(f"{key or 'scenario'}: expected a mapping (got {type(mapping).__name__})")
+    for k in mapping:
+        if k not in allowed:
+            where = f"{key}.{k}" if key else str(k)
+            raise ScenarioError(f"{where}: unknown key (allowed: {', '.join(sorted(allowed))})")
+    for k in required:
+        if k not in mapping:
+            where = f"{key}.{k}" if key else k
+            raise ScenarioError(f"{where}: missing required key")
+
+
+def _merge(base: dict, override: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in override.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+ROBOT_KEYS = {
+    "name",
+    "mass",
+    "inertia",
+    "d_ac",
+    "delta",
+    "inertia_ratio",
+    "initial_pose",
+    "initial_velocity",
+    "exosystem",
+    "internal_model",
+    "gains",
+    "initial_state",
+}
+EXO_KEYS = {"frequencies", "sigma", "bias", "Psi", "w0"}
+IM_KEYS = {"H", "N"}
+GAIN_KEYS = {"K_Z", "K_Z_nominal_mass_multiple", "Gamma"}
+INIT_KEYS = {"eta", "zeta", "xi_hat"}
+TOP_KEYS = {
+    "schema",
+    "name",
+    "description",
+    "graph",
+    "controller",
+    "robot_defaults",
+    "robots",
+    "schedule",
+    "simulation",
+}
+
+
+def _robot(raw: dict, idx: int, parametrization: str) -> RobotSpec:
+    key = f"robots[{idx}]"
+    _check_keys(
+        raw,
+        ROBOT_KEYS,
+        key,
+        {"name", "mass", "inertia", "d_ac", "initial_pose", "exosystem", "internal_model", "gains"},
+    )
+    name = raw["name"]
+    if not isinstance(name, str) or not name.replace("_", "").isalnum() or name[0].isdigit():
+        raise ScenarioError(f"{key}.name: must be a ROS name such as robot_1 (got {name!r})")
+    mass = _positive(_num(raw["mass"], f"{key}.mass"), f"{key}.mass")
+    inertia = _positive(_num(raw["inertia"], f"{key}.inertia"), f"{key}.inertia")
+    d_ac = _positive(_num(raw["d_ac"], f"{key}.d_ac"), f"{key}.d_ac")
+    delta = _num(raw.get("delta", 0.0), f"{key}.delta")
+    kappa = _num(raw.get("inertia_ratio", 0.5), f"{key}.inertia_ratio")
+    if mass + delta <= 0:
+        raise ScenarioError(f"{key}.delta: true mass m0 + delta must be > 0 (got {mass + delta:g})")
+    if inertia + kappa * delta <= 0:
+        raise ScenarioError(
+            f"{key}.delta: true inertia I0 + inertia_ratio*delta must be > 0 "
+            f"(got {inertia + kappa * delta:g})"
+        )
+    pose = _array(raw["initial_pose"], f"{key}.initial_pose", (3,))
+    vel = _array(raw.get("initial_velocity", [0.0, 0.0]), f"{key}.initial_velocity", (2,))
+
+    exo = raw["exosystem"]
+    ek = f"{key}.exosystem"
+    _check_keys(exo, EXO_KEYS, ek, {"frequencies", "Psi", "w0"})
+    freqs = np.atleast_1d(_array(exo["frequencies"], f"{ek}.frequencies"))
+    if freqs.ndim != 1 or freqs.size < 1:
+        raise ScenarioError(f"{ek}.frequencies: expected a list of k ≥ 1 frequencies")
+    for j, f in enumerate(freqs):
+        _positive(f, f"{ek}.frequencies[{j}]")
+    k = freqs.size
+    sigma = np.atleast_1d(_array(exo.get("sigma", [0.0] * k), f"{ek}.sigma"))
+    if sigma.shape != (k,):
+        raise ScenarioError(f"{ek}.sigma: expected shape ({k},) (got {sigma.shape})")
+    for j in range(k):
+        if freqs[j] + sigma[j] <= 0:
+            raise ScenarioError(f"{ek}.sigma[{j}]: true frequency f + sigma must be > 0")
+    bias = exo.get("bias", False)
+    if not isinstance(bias, bool):
+        raise ScenarioError(f"{ek}.bias: expected true or false (got {bias!r})")
+    m = 2 * k + int(bias)
+    Psi = _array(exo["Psi"], f"{ek}.Psi", (2, m))
+    w0 = _array(exo["w0"], f"{ek}.w0", (m,))
+
+    im = raw["internal_model"]
+    ik = f"{key}.internal_model"
+    _check_keys(im, IM_KEYS, ik, IM_KEYS)
+    H = _array(im["H"], f"{ik}.H", (m, m))
+    N = _array(im["N"], f"{ik}.N", (m, 2))
+    for f_now, label in ((freqs, "nominal"), (freqs + sigma, "true")):
+        try:
+            check_assumptions(H, N, phi_matrix(f_now, bias), f"{ik} ({label} frequencies)")
+        except ExosystemError as err:
+            raise ScenarioError(str(err)) from None
+    try:
+        param = make_parametrization(parametrization, H, N, Psi, freqs, bias)
+    except (ValueError, np.linalg.LinAlgError) as err:
+        raise ScenarioError(f"{ek}: {err}") from None
+    p = param.size
+
+    gains = raw["gains"]
+    gk = f"{key}.gains"
+    _check_keys(gains, GAIN_KEYS, gk, {"Gamma"})
+    M0 = np.diag([mass, inertia])
+    if ("K_Z" in gains) == ("K_Z_nominal_mass_multiple" in gains):
+        raise ScenarioError(f"{gk}: give exactly one of K_Z or K_Z_nominal_mass_multiple")
+    if "K_Z" in gains:
+        K_Z = _pos_def(_array(gains["K_Z"], f"{gk}.K_Z", (2, 2)), f"{gk}.K_Z")
+    else:
+        c = _positive(
+            _num(gains["K_Z_nominal_mass_multiple"], f"{gk}.K_Z_nominal_mass_multiple"),
+            f"{gk}.K_Z_nominal_mass_multiple",
+        )
+        K_Z = c * M0
+    G_raw = _array(gains["Gamma"], f"{gk}.Gamma")
+    if G_raw.ndim == 1:
+        if G_raw.shape != (p,):
+            raise ScenarioError(
+                f"{gk}.Gamma: expected {p} diagonal entries for parametrization "
+                f"'{parametrization}' (got {G_raw.shape[0]})"
+            )
+        G_raw = np.diag(G_raw)
+    elif G_raw.shape != (p, p):
+        raise ScenarioError(f"{gk}.Gamma: expected shape ({p},) or ({p}, {p}) (got {G_raw.shape})")
+    Gamma = _pos_def(G_raw, f"{gk}.Gamma")
+
+    init = raw.get("initial_state", {}) or {}
+    nk = f"{key}.initial_state"
+    _check_keys(init, INIT_KEYS, nk)
+    eta0 = _array(init.get("eta", [0.0] * m), f"{nk}.eta", (m,))
+    zeta0 = _array(init.get("zeta", [0.0] * m), f"{nk}.zeta", (m,))
+    xi0 = _array(init.get("xi_hat", [0.0] * p), f"{nk}.xi_hat", (p,))
+    return RobotSpec(
+        name=name,
+        mass=mass,
+        inertia=inertia,
+        d_ac=d_ac,
+        delta=delta,
+        inertia_ratio=kappa,
+        initial_pose=pose,
+        initial_velocity=vel,
+        frequencies=freqs,
+        sigma=sigma,
+        bias=bias,
+        Psi=Psi,
+        w0=w0,
+        H=H,
+        N=N,
+        K_Z=K_Z,
+        Gamma=Gamma,
+        eta0=eta0,
+        zeta0=zeta0,
+        xi_hat0=xi0,
+        parametrization=param,
+    )
+
+
+def parse_scenario(doc: Any, source: str = "<scenario>") -> Scenario:
+    """Validate a parsed YAML document and build the :class:`Scenario`."""
+    _check_keys(doc, TOP_KEYS, "", {"graph", "controller", "robots", "schedule"})
+    schema = doc.get("schema", SCHEMA)
+    if schema != SCHEMA:
+        raise ScenarioError(f"schema: unsupported schema {schema!r} (expected {SCHEMA!r})")
+    ctrl = doc["controller"]
+    _check_keys(ctrl, {"lambda_z", "parametrization", "rate"}, "controller", {"lambda_z"})
+    lam = _positive(_num(ctrl["lambda_z"], "controller.lambda_z"), "controller.lambda_z")
+    kind = ctrl.get("parametrization", "general")
+    if kind not in ("paper", "general"):
+        raise ScenarioError(
+            f"controller.parametrization: expected 'paper' or 'general' (got {kind!r})"
+        )
+    rate = _positive(_num(ctrl.get("rate", 1000.0), "controller.rate"), "controller.rate")
+
+    defaults = doc.get("robot_defaults", {}) or {}
+    _check_keys(defaults, ROBOT_KEYS - {"name"}, "robot_defaults")
+    robots_raw = doc["robots"]
+    if not isinstance(robots_raw, list) or len(robots_raw) < 2:
+        raise ScenarioError("robots: expected a list of at least 2 robots")
+    robots = []
+    for i, r in enumerate(robots_raw):
+        if not isinstance(r, dict):
+            raise ScenarioError(f"robots[{i}]: expected a mapping")
+        robots.append(_robot(_merge(defaults, r), i, kind))
+    names = [r.name for r in robots]
+    if len(set(names)) != len(names):
+        raise ScenarioError("robots: robot names must be unique")
+
+    g = doc["graph"]
+    _check_keys(g, {"incidence", "z_star"}, "graph", {"incidence", "z_star"})
+    B = _array(g["incidence"], "graph.incidence")
+    if B.ndim != 2 or B.shape[0] != len(robots):
+        raise ScenarioError(
+            f"graph.incidence: expected {len(robots)} rows, one per robot (got shape {B.shape})"
+        )
+    z_star = _array(g["z_star"], "graph.z_star", (B.shape[1], 2))
+    try:
+        graph = Graph(B, z_star)
+    except GraphError as err:
+        raise ScenarioError(f"graph: {err}") from None
+
+    sch = doc["schedule"]
+    _check_keys(sch, {"mismatch_time", "adaptation_time", "duration"}, "schedule", {"duration"})
+    duration = _positive(_num(sch["duration"], "schedule.duration"), "schedule.duration")
+    t_mis = _num(sch.get("mismatch_time", duration), "schedule.mismatch_time")
+    t_ada = _num(sch.get("adaptation_time", duration), "schedule.adaptation_time")
+    if t_mis < 0 or t_ada < 0:
+        raise ScenarioError("schedule: event times must be ≥ 0")
+
+    sim = doc.get("simulation", {}) or {}
+    _check_keys(sim, {"log_rate", "rtol", "atol"}, "simulation")
+    log_rate = _positive(_num(sim.get("log_rate", 100.0), "simulation.log_rate"), "simulation.log_rate")
+    rtol = _positive(_num(sim.get("rtol", 1e-9), "simulation.rtol"), "simulation.rtol")
+    atol = _positive(_num(sim.get("atol", 1e-12), "simulation.atol"), "simulation.atol")
+    name = doc.get("name", Path(source).stem)
+    return Scenario(
+        name=str(name),
+        description=str(doc.get("description", "")),
+        robots=robots,
+        graph=graph,
+        lambda_z=lam,
+        parametrization=kind,
+        rate=rate,
+        log_rate=log_rate,
+        schedule=Schedule(t_mis, t_ada, duration),
+        rtol=rtol,
+        atol=atol,
+        path=source,
+    )
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read, parse and validate a scenario file; errors are :class:`ScenarioError`."""
+    p = Path(path)
+    if not p.is_file():
+        raise ScenarioError(f"scenario file not found: {p}")
+    try:
+        text = p.read_text()
+    except OSError as err:
+        raise ScenarioError(f"cannot read scenario file {p}: {err.strerror}") from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(err, "problem", None) or "invalid YAML"
+        raise ScenarioError(f"{p}: broken YAML{where}: {problem}") from None
+    if doc is None:
+        raise ScenarioError(f"{p}: the file is empty")
+    try:
+        return parse_scenario(doc, str(p))
+    except ScenarioError as err:
+        raise ScenarioError(f"{p}: {err}") from None

@@ -1,0 +1,488 @@
+"""Reference simulation of the closed loop, continuous-time and sampled.
+
+* ``continuous``: plant (2), exosystem (3) and controller (23) integrated
+  together by an adaptive ODE solver (DOP853), with the phases split at the
+  mismatch and adaptation times.
+* ``sampled``: the discrete-time scheme the ROS nodes run (docs/design.md):
+  controller at ``rate`` with zero-order hold on ``u``, one RK4 step of the
+  plant per sample with the disturbance interpolated between the exosystem's
+  samples, exact exosystem transition.  :class:`RobotGroup` is what the ROS
+  robot node instantiates for its single robot, so both call the same code.
+"""
+
+from __future__ import annotations
+
+import sys
+import time as _time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from . import model
+from .controller import Controller, ControllerState, error_variables
+from .exosystem import phi_matrix, transition
+from .scenario import Scenario
+
+__all__ = ["RobotGroup", "Result", "simulate", "fleet_norms", "phase_flags", "step_index"]
+
+
+def step_index(t: float, rate: float) -> int:
+    """The sample ``k`` at which an event at time ``t`` takes effect: ``round(t·rate)``."""
+    return int(round(t * rate))
+
+
+def phase_flags(k: int, scenario: Scenario, rate: float) -> tuple[bool, bool]:
+    """``(mismatched, adaptation)`` in force during sample interval ``k``."""
+    sch = scenario.schedule
+    return k >= step_index(sch.mismatch_time, rate), k >= step_index(sch.adaptation_time, rate)
+
+
+class RobotGroup:
+    """Constant data and step functions for a group of robots with equal shapes.
+
+    ``indices`` are the robots' positions in ``scenario.robots``.  The ROS
+    robot node builds a group of one.
+    """
+
+    def __init__(self, scenario: Scenario, indices: list[int]):
+        self.indices = np.asarray(indices, dtype=int)
+        specs = [scenario.robots[i] for i in indices]
+        self.specs = specs
+        self.names = [s.name for s in specs]
+        self.n = len(specs)
+        self.m = specs[0].dim
+        self.p = specs[0].parametrization.size
+        st = np.stack
+        self.d_ac = np.array([s.d_ac for s in specs])
+        self.M0 = st([s.M0 for s in specs])
+        self.Psi = st([s.Psi for s in specs])
+        self.mass = {flag: st([s.true_mass(flag) for s in specs]) for flag in (False, True)}
+        self.Phi = {
+            flag: st([phi_matrix(s.true_frequencies(flag), s.bias) for s in specs])
+            for flag in (False, True)
+        }
+        self.frequency = {
+            flag: st([s.true_frequencies(flag) for s in specs]) for flag in (False, True)
+        }
+        params = [s.parametrization for s in specs]
+        self.controller = Controller(
+            M0=self.M0,
+            kappa=np.array([s.inertia_ratio for s in specs]),
+            d_ac=self.d_ac,
+            lambda_z=scenario.lambda_z,
+            H=st([s.H for s in specs]),
+            N=st([s.N for s in specs]),
+            K_Z=st([s.K_Z for s in specs]),
+            Gamma=st([s.Gamma for s in specs]),
+            R0=st([pz.R0 for pz in params]),
+            Ca=st([pz.Ca for pz in params]),
+            Cb=st([pz.Cb for pz in params]),
+            cF=st([pz.cF for pz in params]),
+        )
+        self._E: dict[tuple[bool, float], np.ndarray] = {}
+
+    # ----------------------------------------------------------- initial data
+    def initial_plant(self) -> tuple[np.ndarray, np.ndarray]:
+        return (
+            np.stack([s.initial_pose for s in self.specs]).astype(float),
+            np.stack([s.initial_velocity for s in self.specs]).astype(float),
+        )
+
+    def initial_exosystem(self) -> np.ndarray:
+        return np.stack([s.w0 for s in self.specs]).astype(float)
+
+    def initial_controller(self) -> ControllerState:
+        return self.controller.initial_state(
+            np.stack([s.eta0 for s in self.specs]),
+            np.stack([s.zeta0 for s in self.specs]),
+            np.stack([s.xi_hat0 for s in self.specs]),
+        )
+
+    def true_parameters(self, mismatched: bool) -> np.ndarray:
+        return np.stack([s.true_parameters(mismatched) for s in self.specs])
+
+    # ------------------------------------------------------------- exosystem
+    def disturbance(self, w: np.ndarray) -> np.ndarray:
+        """``d = -Ψ w`` (3) with NOTES.md pin 3; ``w (n, m)`` -> ``(n, 2)``."""
+        return -(self.Psi @ w[:, :, None])[:, :, 0]
+
+    def exosystem_step(self, w: np.ndarray, h: float, mismatched: bool) -> np.ndarray:
+        """Exact ``w(t + h) = exp(Φ^σ h) w(t)``."""
+        key = (mismatched, h)
+        if key not in self._E:
+            self._E[key] = np.stack([transition(P, h) for P in self.Phi[mismatched]])
+        return (self._E[key] @ w[:, :, None])[:, :, 0]
+
+    # ----------------------------------------------------------------- plant
+    def plant_step(self, q, nu, u, d0, d1, h: float, mismatched: bool):
+        """One sampled plant step (:func:`model.plant_step`) with the true masses."""
+        return model.plant_step(q, nu, u, d0, d1, self.mass[mismatched], h)
+
+
+# --------------------------------------------------------------------- results
+@dataclass
+class Result:
+    """Logged samples of a run (from a simulation or a bag).
+
+    ``t (K,)``, ``q (K, N, 3)``, ``nu (K, N, 2)``, ``u, d (K, N, 2)``,
+    ``xi_hat`` list of ``(K, p_i)`` per robot, ``frequency (K, N, k)`` true
+    frequencies, ``xi_true`` like ``xi_hat``.
+    """
+
+    scenario: Scenario
+    t: np.ndarray
+    q: np.ndarray
+    nu: np.ndarray
+    u: np.ndarray
+    d: np.ndarray
+    xi_hat: list[np.ndarray]
+    frequency: list[np.ndarray]
+    xi_true: list[np.ndarray] | None = None
+    mode: str = ""
+    rate: float | None = None
+    adaptation: bool = True
+    wall_time: float = 0.0
+    meta: dict = field(default_factory=dict)
+
+
+def fleet_norms(scenario: Scenario, q, nu, u, d) -> dict[str, np.ndarray]:
+    """``‖z̃‖``, ``‖Z‖`` and ``‖u + d‖`` over the whole fleet for each sample.
+
+    ``q (K, N, 3)``, ``nu, u, d (K, N, 2)``.  Also returns ``z_tilde (K, M, 2)``.
+    """
+    K, n_rob = q.shape[:2]
+    graph = scenario.graph
+    d_ac = np.array([r.d_ac for r in scenario.robots])
+    M0 = np.stack([r.M0 for r in scenario.robots])
+    qf = q.reshape(K * n_rob, 3)
+    r = model.front_point(qf, np.tile(d_ac, K)).reshape(K, n_rob, 2)
+    z_tilde = r[:, graph.positive] - r[:, graph.negative] - graph.z_star
+    s = np.einsum("nl,klc->knc", graph.incidence, z_tilde)
+    Z, _ = error_variables(
+        nu.reshape(-1, 2),
+        qf[:, 2],
+        s.reshape(-1, 2),
+        np.zeros((K * n_rob, 2)),
+        np.tile(M0, (K, 1)),
+        np.tile(d_ac, K),
+        scenario.lambda_z,
+    )
+    Z = Z.reshape(K, n_rob, 2)
+    return {
+        "formation_error": np.linalg.norm(z_tilde.reshape(K, -1), axis=1),
+        "Z_norm": np.linalg.norm(Z.reshape(K, -1), axis=1),
+        "net_input_norm": np.linalg.norm((u + d).reshape(K, -1), axis=1),
+        "z_tilde": z_tilde,
+        "Z": Z,
+    }
+
+
+# -------------------------------------------------------------------- helpers
+def _groups(scenario: Scenario) -> list[RobotGroup]:
+    keys: dict[tuple[int, int], list[int]] = {}
+    for i, r in enumerate(scenario.robots):
+        keys.setdefault((r.dim, r.parametrization.size), []).append(i)
+    return [RobotGroup(scenario, idx) for idx in keys.values()]
+
+
+class _Progress:
+    """A one-line progress bar on a terminal (nothing when not a TTY)."""
+
+    def __init__(self, total: float, label: str, stream=None, enabled: bool | None = None):
+        self.total, self.label = total, label
+        self.stream = stream or sys.stderr
+        self.enabled = self.stream.isatty() if enabled is None else enabled
+        self.start = _time.perf_counter()
+        self._last = -1
+
+    def __call__(self, t: float) -> None:
+        if not self.enabled:
+            return
+        pct = int(100 * min(t / self.total, 1.0)) if self.total > 0 else 100
+        if pct == self._last:
+            return
+        self._last = pct
+        bar = "#" * (pct // 4) + "." * (25 - pct // 4)
+        el = _time.perf_counter() - self.start
+        self.stream.write(f"\r{self.label} [{bar}] {pct:3d}%  t={t:6.2f}s  {el:5.1f}s wall")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _check_rates(scenario: Scenario, rate: float) -> int:
+    ratio = rate / scenario.log_rate
+    every = int(round(ratio))
+    if every < 1 or abs(ratio - every) > 1e-9:
+        raise ValueError(
+            f"rate {rate:g} Hz must be an integer multiple of the log rate "
+            f"{scenario.log_rate:g} Hz"
+        )
+    return every
+
+
+# -------------------------------------------------------------------- sampled
+def simulate_sampled(
+    scenario: Scenario,
+    rate: float | None = None,
+    duration: float | None = None,
+    adaptation: bool = True,
+    progress: Callable[[float], None] | None = None,
+) -> Result:
+    """Run the sampled-data scheme (the ROS nodes' scheme) and log at ``log_rate``."""
+    rate = float(rate or scenario.rate)
+    T = float(duration if duration is not None else scenario.schedule.duration)
+    h = 1.0 / rate
+    every = _check_rates(scenario, rate)
+    n_steps = int(round(T * rate))
+    graph = scenario.graph
+    groups = _groups(scenario)
+    single = len(groups) == 1
+    n_rob = scenario.n_robots
+    q = np.zeros((n_rob, 3))
+    nu = np.zeros((n_rob, 2))
+    w = []
+    states = []
+    for g in groups:
+        q[g.indices], nu[g.indices] = g.initial_plant()
+        w.append(g.initial_exosystem())
+        states.append(g.initial_controller())
+    d_ac = np.array([r.d_ac for r in scenario.robots])
+    z_star = graph.z_star
+    u = np.zeros((n_rob, 2))
+    d0 = np.zeros((n_rob, 2))
+    d1 = np.zeros((n_rob, 2))
+    logs: dict[str, list] = {"t": [], "q": [], "nu": [], "u": [], "d": [], "xi": [], "f": []}
+    k_mis = step_index(scenario.schedule.mismatch_time, rate)
+    k_ada = step_index(scenario.schedule.adaptation_time, rate)
+    t0 = _time.perf_counter()
+    for k in range(n_steps + 1):
+        mism, adapt = k >= k_mis, (k >= k_ada) and adaptation
+        r = model.front_point(q, d_ac)
+        rd = model.front_velocity(q, nu, d_ac)
+        s = graph.incidence_sum(graph.relative(r) - z_star)
+        sd = graph.incidence_sum(graph.relative(rd))
+        for g, wg in zip(groups, w, strict=True):
+            d0[g.indices] = g.disturbance(wg)
+        if k % every == 0:
+            pass  # logged below, after u is known
+        for j, g in enumerate(groups):
+            idx = slice(None) if single else g.indices
+            out = g.controller.output(states[j], nu[idx], q[idx, 2], s[idx], sd[idx])
+            u[idx] = out.u
+            if k % every == 0 and j == 0:
+                logs["t"].append(k * h)
+                logs["q"].append(q.copy())
+                logs["nu"].append(nu.copy())
+                logs["f"].append([g2.frequency[mism] for g2 in groups])
+                logs["xi"].append([st.xi_hat.copy() for st in states])
+            if k < n_steps:
+                states[j] = g.controller.update(states[j], out, h, adapt)
+        if k % every == 0:
+            logs["u"].append(u.copy())
+            logs["d"].append(d0.copy())
+            if progress is not None:
+                progress(k * h)
+        if k == n_steps:
+            break
+        for j, g in enumerate(groups):
+            w[j] = g.exosystem_step(w[j], h, mism)
+            d1[g.indices] = g.disturbance(w[j])
+        q_new = np.empty_like(q)
+        nu_new = np.empty_like(nu)
+        for g in groups:
+            idx = slice(None) if single else g.indices
+            q_new[idx], nu_new[idx] = g.plant_step(q[idx], nu[idx], u[idx], d0[idx], d1[idx], h, mism)
+        q, nu = q_new, nu_new
+    wall = _time.perf_counter() - t0
+    return _make_result(scenario, groups, logs, "sampled", rate, adaptation, wall)
+
+
+def _make_result(scenario, groups, logs, mode, rate, adaptation, wall) -> Result:
+    n_rob = scenario.n_robots
+    K = len(logs["t"])
+    xi_hat: list = [None] * n_rob
+    freq: list = [None] * n_rob
+    xi_true: list = [None] * n_rob
+    t = np.array(logs["t"])
+    for j, g in enumerate(groups):
+        xs = np.array([entry[j] for entry in logs["xi"]])  # (K, n, p)
+        fs = np.array([entry[j] for entry in logs["f"]])  # (K, n, k)
+        for a, i in enumerate(g.indices):
+            xi_hat[i] = xs[:, a, :]
+            freq[i] = fs[:, a, :]
+    mis = t >= scenario.schedule.mismatch_time - 1e-12
+    for j, g in enumerate(groups):
+        tp = {flag: g.true_parameters(flag) for flag in (False, True)}
+        for a, i in enumerate(g.indices):
+            xi_true[i] = np.where(mis[:, None], tp[True][a], tp[False][a])
+    return Result(
+        scenario=scenario,
+        t=t,
+        q=np.array(logs["q"]).reshape(K, n_rob, 3),
+        nu=np.array(logs["nu"]).reshape(K, n_rob, 2),
+        u=np.array(logs["u"]).reshape(K, n_rob, 2),
+        d=np.array(logs["d"]).reshape(K, n_rob, 2),
+        xi_hat=xi_hat,
+        frequency=freq,
+        xi_true=xi_true,
+        mode=mode,
+        rate=rate,
+        adaptation=adaptation,
+        wall_time=wall,
+    )
+
+
+# ----------------------------------------------------------------- continuous
+def simulate_continuous(
+    scenario: Scenario,
+    duration: float | None = None,
+    adaptation: bool = True,
+    progress: Callable[[float], None] | None = None,
+) -> Result:
+    """Integrate the continuous-time closed loop (2), (3), (23) with DOP853."""
+    T = float(duration if duration is not None else scenario.schedule.duration)
+    graph = scenario.graph
+    groups = _groups(scenario)
+    n_rob = scenario.n_robots
+    d_ac = np.array([r.d_ac for r in scenario.robots])
+    # state layout: q (N*3) | nu (N*2) | per group: w, eta, zeta, xi (n*m, n*m, n*m, n*p)
+    sizes = [3 * n_rob, 2 * n_rob]
+    for g in groups:
+        sizes += [g.n * g.m, g.n * g.m, g.n * g.m, g.n * g.p]
+    offs = np.concatenate([[0], np.cumsum(sizes)])
+    sl = [slice(int(offs[i]), int(offs[i + 1])) for i in range(len(sizes))]
+
+    y0 = np.zeros(offs[-1])
+    q0 = np.zeros((n_rob, 3))
+    nu0 = np.zeros((n_rob, 2))
+    for j, g in enumerate(groups):
+        q0[g.indices], nu0[g.indices] = g.initial_plant()
+        st = g.initial_controller()
+        base = 2 + 4 * j
+        y0[sl[base]] = g.initial_exosystem().ravel()
+        y0[sl[base + 1]] = st.eta.ravel()
+        y0[sl[base + 2]] = st.zeta.ravel()
+        y0[sl[base + 3]] = st.xi_hat.ravel()
+    y0[sl[0]] = q0.ravel()
+    y0[sl[1]] = nu0.ravel()
+
+    def unpack(y):
+        q = y[sl[0]].reshape(n_rob, 3)
+        nu = y[sl[1]].reshape(n_rob, 2)
+        parts = []
+        for j, g in enumerate(groups):
+            b = 2 + 4 * j
+            parts.append(
+                (
+                    y[sl[b]].reshape(g.n, g.m),
+                    ControllerState(
+                        y[sl[b + 1]].reshape(g.n, g.m),
+                        y[sl[b + 2]].reshape(g.n, g.m),
+                        y[sl[b + 3]].reshape(g.n, g.p),
+                    ),
+                )
+            )
+        return q, nu, parts
+
+    def evaluate(y, mism, adapt):
+        q, nu, parts = unpack(y)
+        r = model.front_point(q, d_ac)
+        rd = model.front_velocity(q, nu, d_ac)
+        s = graph.incidence_sum(graph.relative(r) - graph.z_star)
+        sd = graph.incidence_sum(graph.relative(rd))
+        u = np.zeros((n_rob, 2))
+        d = np.zeros((n_rob, 2))
+        outs = []
+        for g, (w, st) in zip(groups, parts, strict=True):
+            i = g.indices
+            out = g.controller.output(st, nu[i], q[i, 2], s[i], sd[i])
+            u[i] = out.u
+            d[i] = g.disturbance(w)
+            outs.append(out)
+        return q, nu, parts, u, d, outs
+
+    def rhs_factory(mism, adapt):
+        def rhs(t, y):
+            q, nu, parts, u, d, outs = evaluate(y, mism, adapt)
+            dy = np.empty_like(y)
+            mass = np.zeros((n_rob, 2))
+            for g in groups:
+                mass[g.indices] = g.mass[mism]
+            qd, nud = model.plant_derivative(q, nu, u + d, mass)
+            dy[sl[0]] = qd.ravel()
+            dy[sl[1]] = nud.ravel()
+            for j, (g, (w, st), out) in enumerate(zip(groups, parts, outs, strict=True)):
+                b = 2 + 4 * j
+                dy[sl[b]] = (g.Phi[mism] @ w[:, :, None]).ravel()
+                der = g.controller.derivative(st, out, adapt)
+                dy[sl[b + 1]] = der.eta.ravel()
+                dy[sl[b + 2]] = der.zeta.ravel()
+                dy[sl[b + 3]] = der.xi_hat.ravel()
+            if progress is not None:
+                progress(t)
+            return dy
+
+        return rhs
+
+    sch = scenario.schedule
+    cuts = sorted({0.0, T} | {x for x in (sch.mismatch_time, sch.adaptation_time) if 0 < x < T})
+    n_log = int(round(T * scenario.log_rate))
+    t_log = np.arange(n_log + 1) / scenario.log_rate
+    logs: dict[str, list] = {"t": [], "q": [], "nu": [], "u": [], "d": [], "xi": [], "f": []}
+    y = y0
+    t0 = _time.perf_counter()
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        mism = a >= sch.mismatch_time
+        adapt = adaptation and a >= sch.adaptation_time
+        last = b == cuts[-1]
+        mask = (t_log >= a - 1e-12) & ((t_log < b - 1e-12) | (last & (t_log <= b + 1e-12)))
+        te = t_log[mask]
+        if te.size == 0 or te[-1] < b - 1e-12:
+            te = np.append(te, b)
+        sol = solve_ivp(
+            rhs_factory(mism, adapt),
+            (a, b),
+            y,
+            method="DOP853",
+            t_eval=te,
+            rtol=scenario.rtol,
+            atol=scenario.atol,
+        )
+        if not sol.success:
+            raise RuntimeError(f"ODE solver failed on [{a}, {b}]: {sol.message}")
+        for jj, tk in enumerate(sol.t):
+            if not last and tk > b - 1e-12:
+                continue
+            q, nu, parts, u, d, _ = evaluate(sol.y[:, jj], mism, adapt)
+            logs["t"].append(tk)
+            logs["q"].append(q.copy())
+            logs["nu"].append(nu.copy())
+            logs["u"].append(u)
+            logs["d"].append(d)
+            logs["xi"].append([st.xi_hat.copy() for _, st in parts])
+            logs["f"].append([g.frequency[mism] for g in groups])
+        y = sol.y[:, -1]
+    wall = _time.perf_counter() - t0
+    return _make_result(scenario, groups, logs, "continuous", None, adaptation, wall)
+
+
+def simulate(
+    scenario: Scenario,
+    time: str = "continuous",
+    rate: float | None = None,
+    duration: float | None = None,
+    adaptation: bool = True,
+    progress: Callable[[float], None] | None = None,
+) -> Result:
+    """Run the reference simulation in ``time`` = ``continuous`` or ``sampled``."""
+    if time == "continuous":
+        return simulate_continuous(scenario, duration, adaptation, progress)
+    if time == "sampled":
+        return simulate_sampled(scenario, rate, duration, adaptation, progress)
+    raise ValueError(f"unknown time mode {time!r} (expected 'continuous' or 'sampled')")
