@@ -46,9 +46,21 @@ robot_defaults:
     N: [[20, 8], [10, 15]]
   gains:
     K_Z_nominal_mass_multiple: 50     # K_Z = 50 M0
-    # Gamma is ours (NOTES.md pin 5): chosen for the normalization l(0) = 1 by a
-    # sweep with formation_sim (docs/reproduction.md, "Choice of Gamma").
-    Gamma: [10, 1, 10, 0.1, 1, 0.01, 0.1]
+    # Gamma is ours (NOTES.md pin 5), for the normalization l(0) = 1 of
+    # docs/derivation.md: regularized whitening of the regressor,
+    #   Gamma = 10 (R + 0.01 diag R)^-1,  R = E[rho^T K_Z^-1 rho]
+    # measured over t in [16, 22] s of a 1 kHz sampled run without adaptation,
+    # so that every direction of the estimation error converges at about 10 1/s.
+    # Regenerate with: python scripts/tune_gamma.py config/paper_scenario.yaml
+    # (the sweep over the rate 10 and epsilon 0.01 is in docs/reproduction.md).
+    Gamma:
+      - [4.4043587594e+05, -2.3606825278e+05, 1.3813361686e+06, -7.5858845097e+07, -3.8646264230e+09, 4.3257246666e+09, 1.6311715729e+08]
+      - [-2.3606825278e+05, 1.0438322578e+07, 1.1189518659e+08, -1.1182829991e+09, 2.7914149430e+08, -1.5575491750e+10, -2.2517720330e+11]
+      - [1.3813361686e+06, 1.1189518659e+08, 4.1356682852e+09, -1.4858825099e+10, -1.9123002844e+10, -1.6535876551e+11, -2.9922570437e+13]
+      - [-7.5858845097e+07, -1.1182829991e+09, -1.4858825099e+10, 3.3135364743e+11, 4.9207334034e+11, -1.3659100453e+13, -1.2464822299e+14]
+      - [-3.8646264230e+09, 2.7914149430e+08, -1.9123002844e+10, 4.9207334034e+11, 3.6168590038e+13, -3.7842750046e+12, 3.4398200310e+14]
+      - [4.3257246666e+09, -1.5575491750e+10, -1.6535876551e+11, -1.3659100453e+13, -3.7842750046e+12, 1.2416355268e+15, 1.4436076130e+16]
+      - [1.6311715729e+08, -2.2517720330e+11, -2.9922570437e+13, -1.2464822299e+14, 3.4398200310e+14, 1.4436076130e+16, 4.3742434194e+17]
   initial_state:
     eta: [0, 0]
     zeta: [0, 0]

@@ -57,16 +57,14 @@ def error_variables(nu, phi, s, sdot, M0, d_ac, lambda_z) -> tuple[np.ndarray, n
     s1, s2 = s[:, 0], s[:, 1]
     sd1, sd2 = sdot[:, 0], sdot[:, 1]
     g = lambda_z / M0
-    Gs = np.stack((c * s1 + sn * s2, d_ac * (c * s2 - sn * s1)), axis=1)
+    Gs = np.empty_like(s)
+    Gs[:, 0] = c * s1 + sn * s2
+    Gs[:, 1] = d_ac * (c * s2 - sn * s1)
     Z = nu + g * Gs
-    Gdot_s_plus_G_sdot = np.stack(
-        (
-            w * (c * s2 - sn * s1) + c * sd1 + sn * sd2,
-            d_ac * (-w * (c * s1 + sn * s2) + c * sd2 - sn * sd1),
-        ),
-        axis=1,
-    )
-    return Z, -g * Gdot_s_plus_G_sdot
+    rate = np.empty_like(s)  # Ġ s + G ṡ
+    rate[:, 0] = w * Gs[:, 1] / d_ac + c * sd1 + sn * sd2
+    rate[:, 1] = d_ac * (c * sd2 - sn * sd1 - w * Gs[:, 0])
+    return Z, -g * rate
 
 
 @dataclass
@@ -132,6 +130,26 @@ class Controller:
         self._Ca = np.asarray(Ca, float).transpose(0, 2, 1, 3).reshape(n, 2 * p, m)
         self._Cb = np.asarray(Cb, float).transpose(0, 2, 1, 3).reshape(n, 2 * p, m)
         self._cF = np.asarray(cF, float)
+        # fused operators (fewer, larger products per evaluation; same math):
+        # W_Z Z = (N M⁰ Z, N M¹(Z), K_Z Z, H N M⁰ Z, H N M¹(Z))
+        Nm1 = self.N * self.m1[:, None, :]
+        self._m = m
+        self._WZ = np.concatenate(
+            [self.NM0, Nm1, self.K_Z, self.HNM0, self.HN * self.m1[:, None, :]], axis=1
+        )
+        # W_ab (a; b) = (vec ρ without the F₁ part; R₀ a)
+        zeros = np.zeros((n, 2, m))
+        self._Wab = np.concatenate(
+            [
+                np.concatenate([self._Ca, self._Cb], axis=2),
+                np.concatenate([self.R0, zeros], axis=2),
+            ],
+            axis=1,
+        )
+        # W_in (ū; V̇) = (N ū, N M¹(V̇))
+        self._Win = np.zeros((n, 2 * m, 4))
+        self._Win[:, :m, :2] = self.N
+        self._Win[:, m:, 2:] = Nm1
         self._disc: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
     # ------------------------------------------------------------------ state
@@ -152,16 +170,19 @@ class Controller:
 
     def output(self, state: ControllerState, nu, phi, s, sdot) -> ControlOutput:
         """Evaluate (23) for the group; see the module docstring for the formulas."""
+        m, n, p = self._m, self.n, self.p
         Z, Vdot = self.error_variables(nu, phi, s, sdot)
-        M1Z = Z * self.m1
-        M1Vd = Vdot * self.m1
-        a = _mv(self.NM0, Z) - state.eta
-        b = state.zeta + _mv(self.N, M1Z)
-        rho = self.regressor(a, b, -M1Vd)
-        ubar = -_mv(self.R0, a) - _mv(self.K_Z, Z) - _mv(rho, state.xi_hat)
+        WZ = _mv(self._WZ, Z)
+        a = WZ[:, :m] - state.eta
+        b = state.zeta + WZ[:, m : 2 * m]
+        ab = _mv(self._Wab, np.concatenate((a, b), axis=1))
+        # ρ = Cₐ a + C_b b + c_F F₁ with F₁ = -M¹(V̇)
+        rho = ab[:, : 2 * p].reshape(n, 2, p) - (Vdot * self.m1)[:, :, None] * self._cF[:, None, :]
+        ubar = -ab[:, 2 * p :] - WZ[:, 2 * m : 2 * m + 2] - _mv(rho, state.xi_hat)
         u = ubar + self.M0 * Vdot
-        eta_input = _mv(self.N, ubar) - _mv(self.HNM0, Z)
-        zeta_input = _mv(self.HN, M1Z) + _mv(self.N, M1Vd)
+        inputs = _mv(self._Win, np.concatenate((ubar, Vdot), axis=1))
+        eta_input = inputs[:, :m] - WZ[:, 2 * m + 2 : 3 * m + 2]
+        zeta_input = WZ[:, 3 * m + 2 :] + inputs[:, m:]
         return ControlOutput(u, ubar, Z, Vdot, rho, eta_input, zeta_input)
 
     def regressor(self, a, b, F1) -> np.ndarray:
@@ -175,10 +196,11 @@ class Controller:
         self, state: ControllerState, out: ControlOutput, adaptation: bool
     ) -> ControllerState:
         """Continuous-time right-hand side of (23)."""
-        eta_dot = _mv(self.H, state.eta) + out.eta_input
-        zeta_dot = _mv(self.H, state.zeta) + out.zeta_input
+        Hx = self.H @ np.stack((state.eta, state.zeta), axis=2)
+        eta_dot = Hx[:, :, 0] + out.eta_input
+        zeta_dot = Hx[:, :, 1] + out.zeta_input
         if adaptation:
-            xi_dot = _mv(self.Gamma, (out.rho.transpose(0, 2, 1) @ out.Z[:, :, None])[:, :, 0])
+            xi_dot = _mv(self.Gamma, (out.Z[:, None, :] @ out.rho)[:, 0, :])
         else:
             xi_dot = np.zeros_like(state.xi_hat)
         return ControllerState(eta_dot, zeta_dot, xi_dot)
@@ -211,7 +233,7 @@ class Controller:
         eta = _mv(Ad, state.eta) + _mv(Bd, out.eta_input)
         zeta = _mv(Ad, state.zeta) + _mv(Bd, out.zeta_input)
         if adaptation:
-            grad = (out.rho.transpose(0, 2, 1) @ out.Z[:, :, None])[:, :, 0]
+            grad = (out.Z[:, None, :] @ out.rho)[:, 0, :]
             xi_hat = state.xi_hat + h * _mv(self.Gamma, grad)
         else:
             xi_hat = state.xi_hat

@@ -33,6 +33,7 @@ class Graph:
     z_star: np.ndarray
     positive: np.ndarray = field(init=False)
     negative: np.ndarray = field(init=False)
+    _incidence_op: object = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         B = np.asarray(self.incidence, dtype=float)
@@ -45,9 +46,7 @@ class Graph:
         for col in range(n_edges):
             column = B[:, col]
             if np.count_nonzero(column == 1) != 1 or np.count_nonzero(column == -1) != 1:
-                raise GraphError(
-                    f"incidence column {col + 1} must have exactly one +1 and one -1"
-                )
+                raise GraphError(f"incidence column {col + 1} must have exactly one +1 and one -1")
             if np.count_nonzero(column) != 2:
                 raise GraphError(f"incidence column {col + 1} must have exactly two non-zeros")
         if z_star.shape != (n_edges, 2):
@@ -58,6 +57,13 @@ class Graph:
         object.__setattr__(self, "z_star", z_star)
         object.__setattr__(self, "positive", positive)
         object.__setattr__(self, "negative", negative)
+        if n_nodes * n_edges <= 4096:
+            op = B
+        else:
+            import scipy.sparse
+
+            op = scipy.sparse.csr_matrix(B)
+        object.__setattr__(self, "_incidence_op", op)
         if not self._connected():
             raise GraphError("the graph is not connected")
         residual = self.formation_residual()
@@ -114,9 +120,7 @@ class Graph:
     def incidence_sum(self, edge_values: np.ndarray) -> np.ndarray:
         """``(B ⊗ I₂) x`` for edge values ``x (M, 2)``: per node ``Σ_l b_il x_l`` ``(N, 2)``.
 
-        Costs O(N + M) (scatter-add, no dense product).
+        Costs O(N + M): a sparse product (a dense one for small graphs, where
+        it is faster).
         """
-        out = np.zeros((self.n_nodes, edge_values.shape[1]))
-        np.add.at(out, self.positive, edge_values)
-        np.subtract.at(out, self.negative, edge_values)
-        return out
+        return self._incidence_op @ edge_values

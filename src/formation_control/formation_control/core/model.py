@@ -29,7 +29,10 @@ __all__ = [
 def front_point(q: np.ndarray, d_ac: np.ndarray) -> np.ndarray:
     """Front point ``r_i = (x_A, y_A) + d_AC (cos φ, sin φ)``, eq. (4). Returns ``(n, 2)``."""
     phi = q[:, 2]
-    return q[:, :2] + (d_ac[:, None] * np.stack((np.cos(phi), np.sin(phi)), axis=1))
+    r = np.empty((q.shape[0], 2))
+    r[:, 0] = q[:, 0] + d_ac * np.cos(phi)
+    r[:, 1] = q[:, 1] + d_ac * np.sin(phi)
+    return r
 
 
 def G_matrix(phi: np.ndarray, d_ac: np.ndarray) -> np.ndarray:
@@ -49,7 +52,10 @@ def front_velocity(q: np.ndarray, nu: np.ndarray, d_ac: np.ndarray) -> np.ndarra
     phi = q[:, 2]
     c, s = np.cos(phi), np.sin(phi)
     v, w = nu[:, 0], nu[:, 1] * d_ac
-    return np.stack((c * v - s * w, s * v + c * w), axis=1)
+    rd = np.empty((q.shape[0], 2))
+    rd[:, 0] = c * v - s * w
+    rd[:, 1] = s * v + c * w
+    return rd
 
 
 def M1(s: np.ndarray, inertia_ratio: np.ndarray) -> np.ndarray:
@@ -68,9 +74,20 @@ def plant_derivative(
 
     ``force`` is ``u + d`` ``(n, 2)``; ``mass`` is ``(n, 2)`` = ``(m_i, I_i)``.
     """
-    phi = q[:, 2]
-    qdot = np.stack((nu[:, 0] * np.cos(phi), nu[:, 0] * np.sin(phi), nu[:, 1]), axis=1)
-    return qdot, force / mass
+    x = np.concatenate((q, nu), axis=1)
+    dx = _rhs(x, force / mass)
+    return dx[:, :3], dx[:, 3:]
+
+
+def _rhs(x: np.ndarray, acc: np.ndarray) -> np.ndarray:
+    """``ẋ`` for the stacked state ``x = (x_A, y_A, φ, v_f, v_a)`` ``(n, 5)``."""
+    dx = np.empty_like(x)
+    phi = x[:, 2]
+    dx[:, 0] = x[:, 3] * np.cos(phi)
+    dx[:, 1] = x[:, 3] * np.sin(phi)
+    dx[:, 2] = x[:, 4]
+    dx[:, 3:] = acc
+    return dx
 
 
 def plant_step(
@@ -90,13 +107,13 @@ def plant_step(
     ``(n, 2)`` = ``(m_i, I_i)``, the *true* values.  Returns ``(q, nu)`` at
     ``t_k + h``.
     """
-    f0 = u + d0
-    fm = u + 0.5 * (d0 + d1)
-    f1 = u + d1
-    k1q, k1v = plant_derivative(q, nu, f0, mass)
-    k2q, k2v = plant_derivative(q + 0.5 * h * k1q, nu + 0.5 * h * k1v, fm, mass)
-    k3q, k3v = plant_derivative(q + 0.5 * h * k2q, nu + 0.5 * h * k2v, fm, mass)
-    k4q, k4v = plant_derivative(q + h * k3q, nu + h * k3v, f1, mass)
-    q_next = q + (h / 6.0) * (k1q + 2.0 * (k2q + k3q) + k4q)
-    nu_next = nu + (h / 6.0) * (k1v + 2.0 * (k2v + k3v) + k4v)
-    return q_next, nu_next
+    a0 = (u + d0) / mass
+    a1 = (u + d1) / mass
+    am = 0.5 * (a0 + a1)
+    x = np.concatenate((q, nu), axis=1)
+    k1 = _rhs(x, a0)
+    k2 = _rhs(x + (0.5 * h) * k1, am)
+    k3 = _rhs(x + (0.5 * h) * k2, am)
+    k4 = _rhs(x + h * k3, a1)
+    x = x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    return x[:, :3], x[:, 3:]

@@ -198,7 +198,9 @@ def _pos_def(A: np.ndarray, key: str) -> np.ndarray:
 
 def _check_keys(mapping: Any, allowed: set[str], key: str, required: set[str] = frozenset()):
     if not isinstance(mapping, dict):
-        raise ScenarioError(f"{key or 'scenario'}: expected a mapping (got {type(mapping).__name__})")
+        raise ScenarioError(
+            f"{key or 'scenario'}: expected a mapping (got {type(mapping).__name__})"
+        )
     for k in mapping:
         if k not in allowed:
             where = f"{key}.{k}" if key else str(k)
@@ -424,7 +426,9 @@ def parse_scenario(doc: Any, source: str = "<scenario>") -> Scenario:
 
     sim = doc.get("simulation", {}) or {}
     _check_keys(sim, {"log_rate", "rtol", "atol"}, "simulation")
-    log_rate = _positive(_num(sim.get("log_rate", 100.0), "simulation.log_rate"), "simulation.log_rate")
+    log_rate = _positive(
+        _num(sim.get("log_rate", 100.0), "simulation.log_rate"), "simulation.log_rate"
+    )
     rtol = _positive(_num(sim.get("rtol", 1e-9), "simulation.rtol"), "simulation.rtol")
     atol = _positive(_num(sim.get("atol", 1e-12), "simulation.atol"), "simulation.atol")
     name = doc.get("name", Path(source).stem)

@@ -220,8 +220,7 @@ def _check_rates(scenario: Scenario, rate: float) -> int:
     every = int(round(ratio))
     if every < 1 or abs(ratio - every) > 1e-9:
         raise ValueError(
-            f"rate {rate:g} Hz must be an integer multiple of the log rate "
-            f"{scenario.log_rate:g} Hz"
+            f"rate {rate:g} Hz must be an integer multiple of the log rate {scenario.log_rate:g} Hz"
         )
     return every
 
@@ -269,8 +268,6 @@ def simulate_sampled(
         sd = graph.incidence_sum(graph.relative(rd))
         for g, wg in zip(groups, w, strict=True):
             d0[g.indices] = g.disturbance(wg)
-        if k % every == 0:
-            pass  # logged below, after u is known
         for j, g in enumerate(groups):
             idx = slice(None) if single else g.indices
             out = g.controller.output(states[j], nu[idx], q[idx, 2], s[idx], sd[idx])
@@ -297,7 +294,9 @@ def simulate_sampled(
         nu_new = np.empty_like(nu)
         for g in groups:
             idx = slice(None) if single else g.indices
-            q_new[idx], nu_new[idx] = g.plant_step(q[idx], nu[idx], u[idx], d0[idx], d1[idx], h, mism)
+            q_new[idx], nu_new[idx] = g.plant_step(
+                q[idx], nu[idx], u[idx], d0[idx], d1[idx], h, mism
+            )
         q, nu = q_new, nu_new
     wall = _time.perf_counter() - t0
     return _make_result(scenario, groups, logs, "sampled", rate, adaptation, wall)
@@ -317,7 +316,7 @@ def _make_result(scenario, groups, logs, mode, rate, adaptation, wall) -> Result
             xi_hat[i] = xs[:, a, :]
             freq[i] = fs[:, a, :]
     mis = t >= scenario.schedule.mismatch_time - 1e-12
-    for j, g in enumerate(groups):
+    for g in groups:
         tp = {flag: g.true_parameters(flag) for flag in (False, True)}
         for a, i in enumerate(g.indices):
             xi_true[i] = np.where(mis[:, None], tp[True][a], tp[False][a])

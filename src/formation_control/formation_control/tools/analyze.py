@@ -1,0 +1,162 @@
+"""``formation_analyze``: redraw Figure 2 from a recorded bag, without re-running.
+
+    formation_analyze BAG --out DIR [--scenario FILE]
+
+Reads the bag (MCAP or sqlite3) with ``rosbags``, takes the robots' states,
+inputs and disturbances at the logged samples (every ``rate/log_rate`` steps,
+by header stamp), rebuilds ``‖Z‖``, ``‖z̃‖`` and ``‖u + d‖`` with the same
+core functions as ``formation_sim``, and writes ``timeseries.csv``,
+``metrics.json``, ``figure2.png`` and ``paths.png`` into DIR.
+
+The scenario comes from the bag itself (the supervisor's ``/formation/schedule``
+message carries the scenario file's text) unless ``--scenario`` is given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ..core.outputs import write_outputs
+from ..core.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
+from ..core.simulation import Result
+from .bag_reader import BagError, read_run
+
+__all__ = ["analyze", "result_from_run", "main"]
+
+
+def _schedule(run: dict) -> dict:
+    if not run.get("schedule"):
+        return {}
+    try:
+        return json.loads(run["schedule"][-1][1])
+    except (TypeError, ValueError):
+        raise BagError("the bag's /formation/schedule message is not valid JSON") from None
+
+
+def scenario_from_run(run: dict) -> Scenario:
+    sched = _schedule(run)
+    text = sched.get("scenario_yaml")
+    if not text:
+        raise BagError(
+            f"bag {run['path']} lacks the scenario (no /formation/schedule with scenario_yaml); "
+            "pass --scenario FILE"
+        )
+    try:
+        return parse_scenario(yaml.safe_load(text), sched.get("scenario_path", "<bag>"))
+    except (ScenarioError, yaml.YAMLError) as err:
+        raise BagError(f"the scenario stored in bag {run['path']} is invalid: {err}") from None
+
+
+def _at_steps(t: np.ndarray, values: np.ndarray, steps: np.ndarray, rate: float, what: str):
+    k = np.rint(np.asarray(t) * rate).astype(np.int64)
+    index = {int(s): j for j, s in enumerate(k)}
+    missing = [int(s) for s in steps if int(s) not in index]
+    if missing:
+        raise BagError(
+            f"{what}: {len(missing)} logged samples missing (first at t = {missing[0] / rate:g} s)"
+        )
+    return values[[index[int(s)] for s in steps]]
+
+
+def result_from_run(run: dict, scenario: Scenario) -> Result:
+    """Build a :class:`Result` at the logged samples from :func:`read_run`'s output."""
+    sched = _schedule(run)
+    rate = float(sched.get("rate", scenario.rate))
+    every = int(round(rate / scenario.log_rate))
+    names = [r.name for r in scenario.robots]
+    robots = run["robot"]
+    t_end = min(float(robots[n]["t_odom"].max()) for n in names)
+    n_log = int(np.floor(t_end * scenario.log_rate + 1e-9))
+    steps = np.arange(n_log + 1) * every
+    t = steps / rate
+    q, nu, u, d, xi_hat, freq, xi_true = [], [], [], [], [], [], []
+    mis = t >= scenario.schedule.mismatch_time - 1e-12
+    for n, spec in zip(names, scenario.robots, strict=True):
+        r = robots[n]
+        q.append(_at_steps(r["t_odom"], r["q"], steps, rate, f"/{n}/odom"))
+        nu.append(_at_steps(r["t_odom"], r["nu"], steps, rate, f"/{n}/odom"))
+        u.append(_at_steps(r["t_u"], r["u"], steps, rate, f"/{n}/control"))
+        d.append(_at_steps(r["t_d"], r["d"], steps, rate, f"/{n}/disturbance"))
+        est = np.asarray(r["xi_hat"])
+        p = spec.parametrization.size
+        if est.ndim != 2 or est.shape[1] != p:
+            raise BagError(f"/{n}/estimates: expected {p} estimates per message")
+        if est.shape[0] < n_log + 1:
+            raise BagError(
+                f"/{n}/estimates: {est.shape[0]} messages, {n_log + 1} logged samples expected"
+            )
+        xi_hat.append(est[: n_log + 1])
+        freq.append(
+            np.where(mis[:, None], spec.true_frequencies(True), spec.true_frequencies(False))
+        )
+        xi_true.append(
+            np.where(mis[:, None], spec.true_parameters(True), spec.true_parameters(False))
+        )
+    stack = lambda xs: np.stack(xs, axis=1)  # noqa: E731  (K, N, ·)
+    return Result(
+        scenario=scenario,
+        t=t,
+        q=stack(q),
+        nu=stack(nu),
+        u=stack(u),
+        d=stack(d),
+        xi_hat=xi_hat,
+        frequency=freq,
+        xi_true=xi_true,
+        mode=f"bag ({sched.get('mode', 'unknown')})",
+        rate=rate,
+        adaptation=bool(sched.get("adaptation", True)),
+        meta={"bag": str(run["path"]), "message_counts": run["counts"]},
+    )
+
+
+def analyze(bag: str | Path, out_dir: str | Path, scenario: Scenario | None = None) -> Result:
+    """Read ``bag``, rebuild the run's norms and write the outputs into ``out_dir``."""
+    names = [r.name for r in scenario.robots] if scenario is not None else None
+    m_edges = scenario.graph.n_edges if scenario is not None else None
+    run = read_run(bag, robot_names=names, n_edges=m_edges)
+    if scenario is None:
+        scenario = scenario_from_run(run)
+        missing = [r.name for r in scenario.robots if r.name not in run["robot"]]
+        if missing:
+            raise BagError(f"bag {bag} lacks topic /{missing[0]}/odom")
+    result = result_from_run(run, scenario)
+    write_outputs(result, out_dir, paths=True)
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="formation_analyze",
+        description="Rebuild timeseries.csv, metrics.json, figure2.png and paths.png from a bag.",
+    )
+    ap.add_argument("bag", help="rosbag2 directory (MCAP or sqlite3)")
+    ap.add_argument("--out", required=True, help="output directory")
+    ap.add_argument("--scenario", default=None, help="scenario YAML (default: the one in the bag)")
+    args = ap.parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario) if args.scenario else None
+        result = analyze(args.bag, args.out, scenario)
+    except (BagError, ScenarioError) as err:
+        print(f"formation_analyze: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(f"formation_analyze: error: {err}", file=sys.stderr)
+        return 1
+    out = Path(args.out)
+    print(
+        f"formation_analyze: {result.t.size} samples from {args.bag} -> "
+        f"{out / 'figure2.png'}, {out / 'paths.png'}, {out / 'timeseries.csv'}, "
+        f"{out / 'metrics.json'}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
