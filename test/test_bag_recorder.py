@@ -1,0 +1,547 @@
+"""Tests of the rosbag2 recorder (BagRecorder, RecorderNode) and the bag reader."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from formation_control.tools.bag_reader import (
+    BagError,
+    contract_topic,
+    make_qos,
+    qos_yaml,
+    read_run,
+    required_topics,
+    scenario_topics,
+)
+
+SRC = Path(__file__).resolve().parents[1] / "src" / "formation_control"
+
+ODOM = "nav_msgs/msg/Odometry"
+WRENCH = "geometry_msgs/msg/WrenchStamped"
+F64 = "std_msgs/msg/Float64MultiArray"
+STRING = "std_msgs/msg/String"
+
+
+# --------------------------------------------------------------------------- helpers
+@pytest.fixture(scope="module")
+def ts():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def _header(ts, t: float, frame: str):
+    T = ts.types
+    sec = int(math.floor(t))
+    return T["std_msgs/msg/Header"](
+        stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=int(round((t - sec) * 1e9))),
+        frame_id=frame,
+    )
+
+
+def _odom(ts, t, x, y, yaw, v, w):
+    T = ts.types
+    vec = T["geometry_msgs/msg/Vector3"]
+    pose = T["geometry_msgs/msg/Pose"](
+        position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+        orientation=T["geometry_msgs/msg/Quaternion"](
+            x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2)
+        ),
+    )
+    twist = T["geometry_msgs/msg/Twist"](
+        linear=vec(x=v, y=w, z=0.0), angular=vec(x=0.0, y=0.0, z=w)
+    )
+    msg = T[ODOM](
+        header=_header(ts, t, "world"),
+        child_frame_id="robot/base_link",
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=np.zeros(36)),
+    )
+    return bytes(ts.serialize_cdr(msg, ODOM))
+
+
+def _wrench(ts, t, f, tau):
+    T = ts.types
+    vec = T["geometry_msgs/msg/Vector3"]
+    msg = T[WRENCH](
+        header=_header(ts, t, "base_link"),
+        wrench=T["geometry_msgs/msg/Wrench"](
+            force=vec(x=f, y=0.0, z=0.0), torque=vec(x=0.0, y=0.0, z=tau)
+        ),
+    )
+    return bytes(ts.serialize_cdr(msg, WRENCH))
+
+
+def _f64(ts, data):
+    T = ts.types
+    msg = T[F64](
+        layout=T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0),
+        data=np.asarray(data, float),
+    )
+    return bytes(ts.serialize_cdr(msg, F64))
+
+
+def _string(ts, text):
+    return bytes(ts.serialize_cdr(ts.types[STRING](data=text), STRING))
+
+
+def _write_run(
+    ts, path: Path, robots=("robot_1", "robot_2"), n_edges=1, k=50, skip=(), seed=0, storage="mcap"
+):
+    """A synthetic run written with BagRecorder; returns the expected arrays."""
+    from formation_control.nodes.recorder import BagRecorder
+
+    rng = np.random.default_rng(seed)
+    expected = {}
+    bag = BagRecorder(path, storage=storage)
+    for topic in scenario_topics(robots, n_edges):
+        if topic in skip:
+            continue
+        msgtype, qos = contract_topic(topic)
+        bag.add_topic(topic, msgtype, qos_yaml([qos]) if topic.endswith("phase") else qos)
+    t = 100.0 + np.arange(k) * 0.01
+    for name in robots:
+        q = rng.normal(size=(k, 3))
+        q[:, 2] = rng.uniform(-3.0, 3.0, size=k)
+        nu, u, d = rng.normal(size=(k, 2)), rng.normal(size=(k, 2)), rng.normal(size=(k, 2))
+        xi = rng.normal(size=(k // 5, 4))
+        expected[name] = dict(q=q, nu=nu, u=u, d=d, xi=xi)
+        for i in range(k):
+            ns = int(round(t[i] * 1e9))
+            if f"/{name}/odom" not in skip:
+                bag.write(f"/{name}/odom", ns, _odom(ts, t[i], *q[i], *nu[i]))
+            bag.write(f"/{name}/control", ns + 1, _wrench(ts, t[i], *u[i]))
+            bag.write(f"/{name}/disturbance", ns + 2, _wrench(ts, t[i], *d[i]))
+        for j in range(k // 5):
+            bag.write(f"/{name}/estimates", int(round(t[5 * j] * 1e9)) + 3, _f64(ts, xi[j]))
+    z, zd = rng.normal(size=(n_edges, k, 2)), rng.normal(size=(n_edges, k, 2))
+    for l in range(n_edges):
+        for i in range(k):
+            bag.write(
+                f"/formation/edge_{l + 1}",
+                int(round(t[i] * 1e9)) + 4,
+                _odom(
+                    ts, t[i], z[l, i, 0], z[l, i, 1], 0.0, zd[l, i, 0], zd[l, i, 1]
+                ),  # twist.linear = zdot
+            )
+    expected["z"], expected["zd"] = z, zd
+    expected["t"] = t
+    bag.write("/formation/phase", 1, _string(ts, "nominal"))
+    bag.write("/formation/phase", int(t[-1] * 1e9) + 5, _string(ts, "finished"))
+    bag.write("/formation/schedule", 1, _string(ts, '{"duration": 1.0}'))
+    bag.close()
+    return expected
+
+
+# ------------------------------------------------------------------- (a) BagRecorder round trip
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_bag_recorder_roundtrip_bitwise(ts, tmp_path, storage):
+    bag = tmp_path / "run"
+    exp = _write_run(ts, bag, k=60, storage=storage)
+    assert (bag / "metadata.yaml").exists() and (
+        bag / f"run.{'mcap' if storage == 'mcap' else 'db3'}"
+    ).exists()
+    run = read_run(bag)
+    assert run["robots"] == ["robot_1", "robot_2"] and run["n_edges"] == 1
+    for name in ("robot_1", "robot_2"):
+        r, e = run["robot"][name], exp[name]
+        assert r["q"].shape == (60, 3) and r["nu"].shape == (60, 2)
+        # x, y, v, w, u, d are carried bitwise; the yaw goes through a quaternion.
+        assert np.array_equal(r["q"][:, :2], e["q"][:, :2])
+        np.testing.assert_allclose(r["q"][:, 2], e["q"][:, 2], atol=1e-12)
+        for key in ("nu", "u", "d"):
+            assert np.array_equal(r[key], e[key]), key
+        assert np.array_equal(r["xi_hat"], e["xi"])
+        np.testing.assert_allclose(r["t_odom"], exp["t"], atol=1e-9)
+        assert np.array_equal(r["t_odom"], r["t_u"]) and np.array_equal(r["t_u"], r["t_d"])
+        assert r["t_est"].shape == (12,)
+    assert np.array_equal(run["edges"][0]["z"], exp["z"][0])
+    assert np.array_equal(run["edges"][0]["zdot"], exp["zd"][0])
+    np.testing.assert_allclose(run["edges"][0]["t"], exp["t"], atol=1e-9)
+    assert [p for _, p in run["phases"]] == ["nominal", "finished"]
+    assert run["schedule"][0][1] == '{"duration": 1.0}'
+    assert run["counts"]["/robot_1/odom"] == 60 and run["counts"]["/robot_2/estimates"] == 12
+    assert run["counts"]["/clock"] == 0
+
+
+def test_bag_metadata_is_jazzy_v9_with_qos(ts, tmp_path):
+    import yaml
+    from rosbags.rosbag2 import Reader
+
+    bag = tmp_path / "run"
+    _write_run(ts, bag, k=3)
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["version"] == 9 and info["storage_identifier"] == "mcap"
+    tops = {
+        t["topic_metadata"]["name"]: t["topic_metadata"] for t in info["topics_with_message_count"]
+    }
+    odom_qos = tops["/robot_1/odom"]["offered_qos_profiles"][0]
+    assert (odom_qos["reliability"], odom_qos["durability"], odom_qos["depth"]) == (
+        "reliable",
+        "volatile",
+        100,
+    )
+    phase_qos = tops["/formation/phase"]["offered_qos_profiles"][0]
+    assert (phase_qos["reliability"], phase_qos["durability"]) == ("reliable", "transient_local")
+    assert tops["/robot_1/disturbance"]["offered_qos_profiles"][0]["depth"] == 1000
+    assert tops["/robot_1/odom"]["type_description_hash"].startswith("RIHS01_")
+    with Reader(bag) as reader:
+        conn = next(c for c in reader.connections if c.topic == "/formation/phase")
+        assert conn.ext.offered_qos_profiles == [make_qos(1, transient_local=True)]
+        assert "string data" in conn.msgdef.data
+
+
+def test_bag_recorder_refuses_existing_output(tmp_path):
+    from formation_control.nodes.recorder import BagRecorder, RecorderError
+
+    with pytest.raises(RecorderError, match="exists already"):
+        BagRecorder(tmp_path)
+
+
+def test_topics_from_scenario(tmp_path):
+    from formation_control.nodes.recorder import RecorderError, topics_from_scenario
+
+    sc = tmp_path / "s.yaml"
+    sc.write_text(
+        "robots:\n- {name: robot_1}\n- {name: robot_2}\n- {name: robot_3}\n"
+        "graph:\n  incidence: [[1, 0], [-1, 1], [0, -1]]\n"
+    )
+    topics = topics_from_scenario(sc)
+    assert len(topics) == 3 * 4 + 2 + 3
+    assert "/robot_3/estimates" in topics and "/formation/edge_2" in topics and "/clock" in topics
+    assert all(contract_topic(t) is not None for t in topics)
+    with pytest.raises(RecorderError, match="cannot read scenario"):
+        topics_from_scenario(tmp_path / "missing.yaml")
+
+
+# --------------------------------------------------------------------------- (d) reader errors
+def test_read_run_missing_dir(tmp_path):
+    with pytest.raises(BagError, match=r"bag .*nothere does not exist"):
+        read_run(tmp_path / "nothere")
+
+
+def test_read_run_truncated(ts, tmp_path):
+    bag = tmp_path / "run"
+    _write_run(ts, bag, k=400)
+    mcap = bag / "run.mcap"
+    size = mcap.stat().st_size
+    with mcap.open("r+b") as f:
+        f.truncate(size // 2)
+    with pytest.raises(
+        BagError,
+        match=r"bag .*run (cannot be opened \(corrupt or truncated\?\)|is corrupt or truncated): ",
+    ):
+        read_run(bag)
+
+
+def test_read_run_missing_topic(ts, tmp_path):
+    bag = tmp_path / "run"
+    _write_run(ts, bag, robots=("robot_1", "robot_2", "robot_3"), skip=("/robot_3/odom",), k=10)
+    with pytest.raises(BagError) as info:
+        read_run(bag)
+    assert str(info.value) == f"bag {bag} lacks topic /robot_3/odom"
+    # An explicit robot list is checked too, and an empty requirement reads what is there.
+    with pytest.raises(BagError, match="lacks topic /robot_4/odom"):
+        read_run(bag, robot_names=["robot_1", "robot_4"])
+    assert read_run(bag, required=())["robot"]["robot_3"]["q"].shape == (0, 3)
+
+
+def test_read_run_empty_required_topic(ts, tmp_path):
+    from formation_control.nodes.recorder import BagRecorder
+
+    bag = tmp_path / "run"
+    with BagRecorder(bag) as rec:
+        for topic in required_topics(["robot_1"], 0):
+            rec.add_topic(topic, *contract_topic(topic))
+    with pytest.raises(BagError, match="has no messages on topic /robot_1/odom"):
+        read_run(bag)
+
+
+def test_read_run_unclosed_bag(ts, tmp_path):
+    from formation_control.nodes.recorder import BagRecorder
+
+    bag = tmp_path / "run"
+    rec = BagRecorder(bag)
+    rec.add_topic("/robot_1/odom", *contract_topic("/robot_1/odom"))
+    rec.write("/robot_1/odom", 1, _odom(ts, 0.0, 0, 0, 0, 0, 0))
+    with pytest.raises(BagError, match="no metadata.yaml"):
+        read_run(bag)
+    rec.close()
+
+
+def test_string_data_parser(ts):
+    from formation_control.nodes.recorder import _string_data
+
+    for text in ("finished", "", "adaptation"):
+        assert _string_data(_string(ts, text)) == text
+
+
+# --------------------------------------------------------------------------- DDS tests
+def _domain_id() -> str:
+    """The runner's ROS_DOMAIN_ID (scripts/test.sh sets one per run), else one from the pid."""
+    return os.environ.get("ROS_DOMAIN_ID") or str(100 + os.getpid() % 100)
+
+
+@pytest.fixture
+def ros_env(monkeypatch):
+    """Own DDS domain on localhost only; an rclpy context for this test."""
+    monkeypatch.setenv("ROS_DOMAIN_ID", _domain_id())
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
+    rclpy = pytest.importorskip("rclpy")
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    yield rclpy
+    if rclpy.ok():
+        rclpy.shutdown()
+
+
+def _spin_until(executor, cond, timeout):
+    deadline = time.monotonic() + timeout
+    while not cond() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.01)
+    return cond()
+
+
+@pytest.mark.ros
+def test_recorder_node_counts_match(ros_env, tmp_path):
+    rclpy = ros_env
+    from geometry_msgs.msg import WrenchStamped
+    from nav_msgs.msg import Odometry
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from formation_control.nodes.recorder import RecorderNode, make_executor
+
+    K = 500
+    topics = ["/robot_1/odom", "/robot_1/control"]
+    out = tmp_path / "bag"
+    rec = RecorderNode(
+        parameter_overrides=[
+            Parameter("output", value=str(out)),
+            Parameter("topics", value=topics),
+        ]
+    )
+    pub_node = rclpy.create_node("test_publisher")
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    pubs = {
+        "/robot_1/odom": pub_node.create_publisher(Odometry, "/robot_1/odom", qos),
+        "/robot_1/control": pub_node.create_publisher(WrenchStamped, "/robot_1/control", qos),
+    }
+    executor = make_executor("events")
+    executor.add_node(rec)
+    try:
+        assert _spin_until(
+            executor, lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 10
+        )
+        odom, wrench = Odometry(), WrenchStamped()
+        for i in range(K):
+            odom.header.stamp.nanosec = wrench.header.stamp.nanosec = i
+            odom.pose.pose.position.x = float(i)
+            wrench.wrench.force.x = float(i)
+            pubs["/robot_1/odom"].publish(odom)
+            pubs["/robot_1/control"].publish(wrench)
+            if i % 20 == 19:  # keep within the keep-last-100 queues: let the recorder catch up
+                sent = i + 1
+                assert _spin_until(executor, lambda n=sent: min(rec.counts.values()) >= n, 10)
+        assert _spin_until(executor, lambda: min(rec.counts.values()) >= K, 10)
+        time.sleep(0.1)
+        executor.spin_once(timeout_sec=0.05)
+    finally:
+        rec.close()
+        executor.shutdown()
+        rec.destroy_node()
+        pub_node.destroy_node()
+    assert rec.counts == {t: K for t in topics}
+    run = read_run(out, required=topics)
+    assert run["counts"] == {t: K for t in topics}
+    assert np.array_equal(run["robot"]["robot_1"]["q"][:, 0], np.arange(K, dtype=float))
+    assert np.array_equal(run["robot"]["robot_1"]["u"][:, 0], np.arange(K, dtype=float))
+
+
+def _publisher_script(n: int, finished: bool) -> str:
+    return f"""
+import time, rclpy
+from rclpy.qos import QoSProfile, DurabilityPolicy
+from nav_msgs.msg import Odometry
+from std_msgs.msg import String
+from rclpy.signals import SignalHandlerOptions
+rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+node = rclpy.create_node('test_pub')
+pub = node.create_publisher(Odometry, '/robot_1/odom', QoSProfile(depth=100))
+latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+phase = node.create_publisher(String, '/formation/phase', latched)
+t0 = time.monotonic()
+while pub.get_subscription_count() == 0 or phase.get_subscription_count() == 0:
+    assert time.monotonic() - t0 < 20, 'no subscriber'
+    time.sleep(0.01)
+time.sleep(0.2)
+phase.publish(String(data='nominal'))
+m = Odometry()
+for i in range({n}):
+    m.header.stamp.sec = i
+    pub.publish(m)
+    time.sleep(0.001)
+if {finished!r}:
+    phase.publish(String(data='finished'))
+time.sleep(1.0)
+print('published', flush=True)
+"""
+
+
+def _env():
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(SRC) + os.pathsep + env.get("PYTHONPATH", "")
+    env["ROS_DOMAIN_ID"] = _domain_id()
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    return env
+
+
+def _start_recorder(out: Path, *extra: str) -> subprocess.Popen:
+    cmd = [
+        sys.executable,
+        "-m",
+        "formation_control.nodes.recorder",
+        "--ros-args",
+        "-p",
+        f"output:={out}",
+        "-p",
+        "topics:=[/robot_1/odom,/formation/phase]",
+        *extra,
+    ]
+    return subprocess.Popen(
+        cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_recorder_subprocess_signal(tmp_path, sig):
+    from rosbags.rosbag2 import Reader
+
+    out = tmp_path / "bag"
+    rec = _start_recorder(out, "-p", "stop_on_finished:=false")
+    pub = subprocess.run(
+        [sys.executable, "-c", _publisher_script(200, finished=True)],
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert pub.returncode == 0, pub.stderr
+    assert rec.poll() is None, "recorder stopped although stop_on_finished is false"
+    t0 = time.monotonic()
+    rec.send_signal(sig)
+    log, _ = rec.communicate(timeout=10)
+    assert time.monotonic() - t0 < 2.0, log
+    assert rec.returncode == 0, log
+    assert "Traceback" not in log
+    with Reader(out) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts == {"/robot_1/odom": 200, "/formation/phase": 2}, log
+
+
+@pytest.mark.ros
+def test_recorder_subprocess_stops_on_finished(tmp_path):
+    out = tmp_path / "bag"
+    rec = _start_recorder(out, "-p", "drain_time:=0.3")
+    pub = subprocess.Popen(
+        [sys.executable, "-c", _publisher_script(100, finished=True)],
+        env=_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        log, _ = rec.communicate(timeout=30)
+    finally:
+        pub.communicate(timeout=30)
+    assert rec.returncode == 0, log
+    assert "stopping (finished)" in log
+    run = read_run(out, required=["/robot_1/odom", "/formation/phase"])
+    assert run["counts"]["/robot_1/odom"] == 100
+    assert [p for _, p in run["phases"]] == ["nominal", "finished"]
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["-p", "output:={existing}"], "exists already"),
+        (["-p", "output:={new}", "-p", "scenario:={missing}"], "cannot read scenario"),
+        ([], "parameter 'output'"),
+    ],
+)
+def test_recorder_bad_parameters(tmp_path, args, message):
+    fill = {"existing": tmp_path, "new": tmp_path / "new", "missing": tmp_path / "missing.yaml"}
+    cmd = [
+        sys.executable,
+        "-m",
+        "formation_control.nodes.recorder",
+        "--ros-args",
+        *[a.format(**fill) for a in args],
+    ]
+    proc = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=30)
+    assert proc.returncode != 0
+    lines = [l for l in proc.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and message in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr + proc.stdout
+    assert not (tmp_path / "new").exists()
+
+
+@pytest.mark.ros
+def test_recorder_node_sim_time_log_time(ros_env, tmp_path):
+    """With use_sim_time the bag (log) time is the /clock time at receipt."""
+    rclpy = ros_env
+    from nav_msgs.msg import Odometry
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile
+    from rosbags.rosbag2 import Reader
+    from rosgraph_msgs.msg import Clock
+
+    from formation_control.nodes.recorder import RecorderNode, make_executor
+
+    out = tmp_path / "bag"
+    rec = RecorderNode(
+        parameter_overrides=[
+            Parameter("output", value=str(out)),
+            Parameter("topics", value=["/robot_1/odom", "/clock"]),
+            Parameter("use_sim_time", value=True),
+        ]
+    )
+    pub_node = rclpy.create_node("test_clock_publisher")
+    clock_pub = pub_node.create_publisher(Clock, "/clock", QoSProfile(depth=10))
+    odom_pub = pub_node.create_publisher(Odometry, "/robot_1/odom", QoSProfile(depth=100))
+    executor = make_executor("events")
+    executor.add_node(rec)
+    try:
+        # the recorder's raw /clock subscription and the node's TimeSource both match
+        assert _spin_until(executor, lambda: clock_pub.get_subscription_count() >= 2, 10)
+        assert _spin_until(executor, lambda: odom_pub.get_subscription_count() >= 1, 10)
+        msg = Clock()
+        msg.clock.sec = 42
+        clock_pub.publish(msg)
+        assert _spin_until(
+            executor, lambda: rec.get_clock().now().nanoseconds == 42_000_000_000, 10
+        )
+        odom_pub.publish(Odometry())
+        assert _spin_until(executor, lambda: rec.counts["/robot_1/odom"] == 1, 10)
+    finally:
+        rec.close()
+        executor.shutdown()
+        rec.destroy_node()
+        pub_node.destroy_node()
+    with Reader(out) as reader:
+        stamps = {c.topic: ts for c, ts, _ in reader.messages()}
+    assert stamps["/robot_1/odom"] == 42_000_000_000
