@@ -83,5 +83,5 @@ schedule:
 
 simulation:
   log_rate: 100.0            # Hz, rows of timeseries.csv
-  rtol: 1.0e-9               # continuous mode (adaptive DOP853)
-  atol: 1.0e-12
+  rtol: 1.0e-8               # continuous mode (adaptive DOP853)
+  atol: 1.0e-10

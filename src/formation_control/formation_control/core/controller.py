@@ -51,20 +51,21 @@ def error_variables(nu, phi, s, sdot, M0, d_ac, lambda_z) -> tuple[np.ndarray, n
 
     ``V = -A(φ) z̃ = -λ_z (M⁰)⁻¹ G(φ) s`` and
     ``V̇ = -λ_z (M⁰)⁻¹ (Ġ(φ) s + G(φ) ṡ)`` with ``Ġ = v_a ∂G/∂φ``; ``M0 (n, 2)``.
+
+    With complex numbers ``s = s₁ + i s₂``: ``G s = (Re, d·Im)(e^{-iφ} s)`` and
+    ``Ġ s + G ṡ = (Re, d·Im)(e^{-iφ}(ṡ - i v_a s))``, which is how it is computed.
     """
-    c, sn = np.cos(phi), np.sin(phi)
-    w = nu[:, 1]
-    s1, s2 = s[:, 0], s[:, 1]
-    sd1, sd2 = sdot[:, 0], sdot[:, 1]
-    g = lambda_z / M0
-    Gs = np.empty_like(s)
-    Gs[:, 0] = c * s1 + sn * s2
-    Gs[:, 1] = d_ac * (c * s2 - sn * s1)
-    Z = nu + g * Gs
-    rate = np.empty_like(s)  # Ġ s + G ṡ
-    rate[:, 0] = w * Gs[:, 1] / d_ac + c * sd1 + sn * sd2
-    rate[:, 1] = d_ac * (c * sd2 - sn * sd1 - w * Gs[:, 0])
-    return Z, -g * rate
+    n = nu.shape[0]
+    scale = (lambda_z / M0) * np.stack((np.ones_like(d_ac), d_ac), axis=1)
+    return _error_variables(nu, phi, s, sdot, scale, n)
+
+
+def _error_variables(nu, phi, s, sdot, scale, n):
+    rot = np.exp(-1j * phi)
+    sc = s[:, 0] + 1j * s[:, 1]
+    Gs = (rot * sc).view(np.float64).reshape(n, 2)
+    rate = (rot * (sdot[:, 0] + 1j * sdot[:, 1] - 1j * nu[:, 1] * sc)).view(np.float64)
+    return nu + scale * Gs, -scale * rate.reshape(n, 2)
 
 
 @dataclass
@@ -123,6 +124,7 @@ class Controller:
         p = np.asarray(cF).shape[1]
         self.n, self.m, self.p = n, m, p
         self.m1 = np.stack((np.ones(n), self.kappa), axis=1)  # M¹(s) = s * m1
+        self._ev_scale = (self.lambda_z / self.M0) * np.stack((np.ones(n), self.d_ac), axis=1)
         self.NM0 = self.N * self.M0[:, None, :]
         self.HN = self.H @ self.N
         self.HNM0 = self.HN * self.M0[:, None, :]
@@ -166,7 +168,7 @@ class Controller:
     # ----------------------------------------------------------------- output
     def error_variables(self, nu, phi, s, sdot) -> tuple[np.ndarray, np.ndarray]:
         """``Z`` (15) and ``V̇`` of the group (see :func:`error_variables`)."""
-        return error_variables(nu, phi, s, sdot, self.M0, self.d_ac, self.lambda_z)
+        return _error_variables(nu, phi, s, sdot, self._ev_scale, self.n)
 
     def output(self, state: ControllerState, nu, phi, s, sdot) -> ControlOutput:
         """Evaluate (23) for the group; see the module docstring for the formulas."""

@@ -109,6 +109,11 @@ class Graph:
         """Edge vectors ``z_l = r_{+} - r_{-}`` ``(M, 2)`` from positions ``r (N, 2)``, eq. (5)."""
         return r[self.positive] - r[self.negative]
 
+    def laplacian_op(self):
+        """``L = B Bᵀ`` (dense when small, else sparse): ``L r = (B ⊗ I₂)(B ⊗ I₂)ᵀ r``."""
+        B = self._incidence_op
+        return B @ B.T
+
     def incident_edges(self, node: int) -> list[tuple[int, float]]:
         """``[(l, b_il)]`` for the edges incident to ``node`` (0-based)."""
         return [

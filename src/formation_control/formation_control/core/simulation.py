@@ -25,6 +25,8 @@ from .controller import Controller, ControllerState, error_variables
 from .exosystem import phi_matrix, transition
 from .scenario import Scenario
 
+_METHOD = "DOP853"  # adaptive Runge-Kutta 8(5,3); fewest right-hand sides here
+
 __all__ = ["RobotGroup", "Result", "simulate", "fleet_norms", "phase_flags", "step_index"]
 
 
@@ -260,7 +262,8 @@ def simulate_sampled(
         w.append(g.initial_exosystem())
         states.append(g.initial_controller())
     d_ac = np.array([r.d_ac for r in scenario.robots])
-    z_star = graph.z_star
+    laplacian = graph.laplacian_op()  # (B ⊗ I₂) z̃ = L r - B z*
+    offset = graph.incidence_sum(graph.z_star)
     u = np.zeros((n_rob, 2))
     d0 = np.zeros((n_rob, 2))
     d1 = np.zeros((n_rob, 2))
@@ -274,8 +277,8 @@ def simulate_sampled(
         mism, adapt = k >= k_mis, (k >= k_ada) and adaptation
         r = model.front_point(q, d_ac)
         rd = model.front_velocity(q, nu, d_ac)
-        s = graph.incidence_sum(graph.relative(r) - z_star)
-        sd = graph.incidence_sum(graph.relative(rd))
+        s = laplacian @ r - offset
+        sd = laplacian @ rd
         for g, wg in zip(groups, w, strict=True):
             d0[g.indices] = g.disturbance(wg)
         for j, g in enumerate(groups):
@@ -399,12 +402,27 @@ def simulate_continuous(
             )
         return q, nu, parts
 
+    single = len(groups) == 1
+    # (B ⊗ I₂) z̃ = L r - B z* with the Laplacian L = B Bᵀ (same sums, fewer operations)
+    laplacian = graph.laplacian_op()
+    offset = graph.incidence_sum(graph.z_star)
+    mass_of = {}
+    for flag in (False, True):
+        mass_of[flag] = np.zeros((n_rob, 2))
+        for g in groups:
+            mass_of[flag][g.indices] = g.mass[flag]
+
     def evaluate(y, mism, adapt):
         q, nu, parts = unpack(y)
         r = model.front_point(q, d_ac)
         rd = model.front_velocity(q, nu, d_ac)
-        s = graph.incidence_sum(graph.relative(r) - graph.z_star)
-        sd = graph.incidence_sum(graph.relative(rd))
+        s = laplacian @ r - offset
+        sd = laplacian @ rd
+        if single:
+            g = groups[0]
+            w, st = parts[0]
+            out = g.controller.output(st, nu, q[:, 2], s, sd)
+            return q, nu, parts, out.u, g.disturbance(w), [out]
         u = np.zeros((n_rob, 2))
         d = np.zeros((n_rob, 2))
         outs = []
@@ -420,10 +438,7 @@ def simulate_continuous(
         def rhs(t, y):
             q, nu, parts, u, d, outs = evaluate(y, mism, adapt)
             dy = np.empty_like(y)
-            mass = np.zeros((n_rob, 2))
-            for g in groups:
-                mass[g.indices] = g.mass[mism]
-            qd, nud = model.plant_derivative(q, nu, u + d, mass)
+            qd, nud = model.plant_derivative(q, nu, u + d, mass_of[mism])
             dy[sl[0]] = qd.ravel()
             dy[sl[1]] = nud.ravel()
             for j, (g, (w, st), out) in enumerate(zip(groups, parts, outs, strict=True)):
@@ -458,7 +473,7 @@ def simulate_continuous(
             rhs_factory(mism, adapt),
             (a, b),
             y,
-            method="DOP853",
+            method=_METHOD,
             t_eval=te,
             rtol=scenario.rtol,
             atol=scenario.atol,
