@@ -188,7 +188,7 @@ def test_bag_metadata_is_jazzy_v9_with_qos(ts, tmp_path):
     assert (odom_qos["reliability"], odom_qos["durability"], odom_qos["depth"]) == (
         "reliable",
         "volatile",
-        100,
+        1000,
     )
     phase_qos = tops["/formation/phase"]["offered_qos_profiles"][0]
     assert (phase_qos["reliability"], phase_qos["durability"]) == ("reliable", "transient_local")

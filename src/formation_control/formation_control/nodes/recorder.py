@@ -213,7 +213,7 @@ def _rclpy_qos(q: Qos) -> QoSProfile:
 
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
-        depth=max(100, q.depth),  # never shallower than the publisher; >= 100 absorbs bursts
+        depth=max(1000, q.depth),  # never shallower than the publisher; absorbs bursts
         reliability=(
             ReliabilityPolicy.BEST_EFFORT
             if q.reliability == QosReliability.BEST_EFFORT

@@ -64,9 +64,27 @@ def _at_steps(t: np.ndarray, values: np.ndarray, steps: np.ndarray, rate: float,
     return values[[index[int(s)] for s in steps]]
 
 
+def _held(t: np.ndarray, values: np.ndarray, t_grid: np.ndarray, what: str):
+    """Zero-order hold: the latest sample at or before each grid time (real-time runs)."""
+    t = np.asarray(t, dtype=float)
+    if t.size == 0:
+        raise BagError(f"{what}: no messages")
+    order = np.argsort(t, kind="stable")
+    t, values = t[order], np.asarray(values)[order]
+    idx = np.searchsorted(t, t_grid + 1e-12, side="right") - 1
+    return values[np.clip(idx, 0, t.size - 1)]
+
+
 def result_from_run(run: dict, scenario: Scenario) -> Result:
-    """Build a :class:`Result` at the logged samples from :func:`read_run`'s output."""
+    """Build a :class:`Result` at the logged samples from :func:`read_run`'s output.
+
+    Lockstep bags hold every step, so each logged sample is taken at exactly its
+    step (a missing one is an error).  Real-time bags are sampled on their own
+    timers; there every logged sample holds the latest message at or before it.
+    """
     sched = _schedule(run)
+    if sched.get("mode") == "realtime":
+        return _result_realtime(run, scenario, sched)
     rate = float(sched.get("rate", scenario.rate))
     every = int(round(rate / scenario.log_rate))
     names = [r.name for r in scenario.robots]
@@ -79,7 +97,11 @@ def result_from_run(run: dict, scenario: Scenario) -> Result:
     mis = t >= scenario.schedule.mismatch_time - 1e-12
     for n, spec in zip(names, scenario.robots, strict=True):
         r = robots[n]
-        q.append(_at_steps(r["t_odom"], r["q"], steps, rate, f"/{n}/odom"))
+        qi = np.array(_at_steps(r["t_odom"], r["q"], steps, rate, f"/{n}/odom"))
+        # the odometry carries φ as a quaternion (yaw in (-π, π]); the plant's φ is
+        # continuous, so unwrap it along the samples (only cos φ, sin φ enter the math)
+        qi[:, 2] = np.unwrap(qi[:, 2], period=2 * np.pi)
+        q.append(qi)
         nu.append(_at_steps(r["t_odom"], r["nu"], steps, rate, f"/{n}/odom"))
         u.append(_at_steps(r["t_u"], r["u"], steps, rate, f"/{n}/control"))
         d.append(_at_steps(r["t_d"], r["d"], steps, rate, f"/{n}/disturbance"))
@@ -110,6 +132,47 @@ def result_from_run(run: dict, scenario: Scenario) -> Result:
         frequency=freq,
         xi_true=xi_true,
         mode=f"bag ({sched.get('mode', 'unknown')})",
+        rate=rate,
+        adaptation=bool(sched.get("adaptation", True)),
+        meta={"bag": str(run["path"]), "message_counts": run["counts"]},
+    )
+
+
+def _result_realtime(run: dict, scenario: Scenario, sched: dict) -> Result:
+    rate = float(sched.get("rate", scenario.rate))
+    names = [r.name for r in scenario.robots]
+    robots = run["robot"]
+    t_end = min(float(robots[n]["t_odom"].max()) for n in names)
+    t = np.arange(int(np.floor(t_end * scenario.log_rate + 1e-9)) + 1) / scenario.log_rate
+    mis = t >= scenario.schedule.mismatch_time - 1e-12
+    q, nu, u, d, xi_hat, freq, xi_true = [], [], [], [], [], [], []
+    for n, spec in zip(names, scenario.robots, strict=True):
+        r = robots[n]
+        qi = np.array(_held(r["t_odom"], r["q"], t, f"/{n}/odom"))
+        qi[:, 2] = np.unwrap(qi[:, 2], period=2 * np.pi)
+        q.append(qi)
+        nu.append(_held(r["t_odom"], r["nu"], t, f"/{n}/odom"))
+        u.append(_held(r["t_u"], r["u"], t, f"/{n}/control"))
+        d.append(_held(r["t_d"], r["d"], t, f"/{n}/disturbance"))
+        xi_hat.append(_held(r["t_est"], r["xi_hat"], t, f"/{n}/estimates"))
+        freq.append(
+            np.where(mis[:, None], spec.true_frequencies(True), spec.true_frequencies(False))
+        )
+        xi_true.append(
+            np.where(mis[:, None], spec.true_parameters(True), spec.true_parameters(False))
+        )
+    stack = lambda xs: np.stack(xs, axis=1)  # noqa: E731
+    return Result(
+        scenario=scenario,
+        t=t,
+        q=stack(q),
+        nu=stack(nu),
+        u=stack(u),
+        d=stack(d),
+        xi_hat=xi_hat,
+        frequency=freq,
+        xi_true=xi_true,
+        mode="bag (realtime)",
         rate=rate,
         adaptation=bool(sched.get("adaptation", True)),
         meta={"bag": str(run["path"]), "message_counts": run["counts"]},

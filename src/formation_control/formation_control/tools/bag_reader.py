@@ -70,11 +70,11 @@ CLOCK = "rosgraph_msgs/msg/Clock"
 
 #: (regex, message type, history depth, transient_local) per the design table.
 CONTRACT: tuple[tuple[re.Pattern[str], str, int, bool], ...] = (
-    (re.compile(r"^/robot_\w+/odom$"), ODOM, 100, False),
-    (re.compile(r"^/formation/edge_\d+$"), ODOM, 100, False),
-    (re.compile(r"^/robot_\w+/control$"), WRENCH, 100, False),
+    (re.compile(r"^/robot_\w+/odom$"), ODOM, 1000, False),
+    (re.compile(r"^/formation/edge_\d+$"), ODOM, 1000, False),
+    (re.compile(r"^/robot_\w+/control$"), WRENCH, 1000, False),
     (re.compile(r"^/robot_\w+/disturbance$"), WRENCH, 1000, False),
-    (re.compile(r"^/robot_\w+/estimates$"), F64ARRAY, 100, False),
+    (re.compile(r"^/robot_\w+/estimates$"), F64ARRAY, 1000, False),
     (re.compile(r"^/formation/schedule$"), STRING, 1, True),
     (re.compile(r"^/formation/phase$"), STRING, 1, True),
     (re.compile(r"^/clock$"), CLOCK, 10, False),

@@ -1,0 +1,154 @@
+#!/usr/bin/env python3
+"""Benchmark of the multi-process ROS run (the ``formation_demo`` layout).
+
+Runs ``formation_demo`` (one process per robot, the exosystem, the supervisor and,
+unless ``--no-record``, the recorder) for the paper scenario in lockstep, with and
+without the recorder, and prints simulated time, wall time of the run (start of
+the children to the supervisor/recorder exit, i.e. without the analysis),
+real-time factor and control steps per second.
+
+``--profile robot_1`` also runs that child under cProfile
+(``FORMATION_DEMO_PROFILE``, see ``tools/demo.py``) and prints its top functions.
+
+    source scripts/env.sh
+    ROS_DOMAIN_ID=140 python bench/bench_ros_multiprocess.py [--duration 40] [--profile robot_1]
+
+Each variant gets its own ``ROS_DOMAIN_ID`` (100..149) unless one is set, and
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pstats
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+FINISHED = re.compile(r"run finished: ([0-9.]+) s simulated in ([0-9.]+) s wall")
+
+
+def _demo() -> list[str]:
+    exe = shutil.which("formation_demo")
+    if exe:
+        return [exe]
+    return [
+        sys.executable,
+        "-c",
+        "import sys; from formation_control.tools.demo import main; sys.exit(main())",
+    ]
+
+
+def run_variant(
+    label: str, args, out: Path, extra: list[str], env_extra: dict, domain: int
+) -> dict:
+    env = dict(os.environ)
+    env.setdefault("ROS_DOMAIN_ID", str(domain))
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.update(env_extra)
+    cmd = _demo() + [
+        "--mode",
+        args.mode,
+        "--duration",
+        str(args.duration),
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+    if args.scenario:
+        cmd += ["--scenario", args.scenario]
+    if args.rate:
+        cmd += ["--rate", str(args.rate)]
+    cmd += extra
+    t0 = time.monotonic()
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=args.timeout)
+    total = time.monotonic() - t0
+    m = FINISHED.search(proc.stdout)
+    if proc.returncode != 0 or not m:
+        print(
+            f"{label}: FAILED rc={proc.returncode}: "
+            f"{(proc.stderr.strip().splitlines() or ['?'])[-1]}"
+        )
+        return {}
+    sim, wall = float(m.group(1)), float(m.group(2))
+    rate = args.rate or _scenario_rate(args.scenario)
+    steps = sim * rate
+    row = {
+        "label": label,
+        "sim": sim,
+        "wall": wall,
+        "total": total,
+        "rtf": sim / wall,
+        "steps_s": steps / wall,
+    }
+    print(
+        f"{label:<22s} sim {sim:7.2f} s  wall {wall:8.2f} s  RTF {sim / wall:6.3f}  "
+        f"{steps / wall:8.1f} steps/s  (incl. startup+analysis {total:.1f} s)"
+    )
+    return row
+
+
+def _scenario_rate(path: str | None) -> float:
+    from formation_control.core.scenario import load_scenario
+    from formation_control.tools.demo import default_scenario
+
+    return float(load_scenario(path or default_scenario()).rate)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default=None)
+    ap.add_argument("--mode", default="lockstep")
+    ap.add_argument("--rate", type=float, default=0.0)
+    ap.add_argument("--duration", type=float, default=40.0)
+    ap.add_argument("--only", choices=("record", "no-record"), default=None)
+    ap.add_argument(
+        "--profile",
+        default=os.environ.get("FORMATION_DEMO_PROFILE", ""),
+        help="child name(s) to run under cProfile, e.g. robot_1",
+    )
+    ap.add_argument("--top", type=int, default=25)
+    ap.add_argument("--timeout", type=float, default=3600.0)
+    ap.add_argument("--keep", action="store_true", help="keep the run directories")
+    args = ap.parse_args(argv)
+
+    base = Path(tempfile.mkdtemp(prefix="bench_ros_mp_"))
+    domain = 100 + os.getpid() % 50
+    print(
+        f"bench: {args.mode}, {args.duration:g} s simulated, {os.cpu_count()} CPUs, runs in {base}"
+    )
+    variants = [("with recorder", [], "record"), ("without recorder", ["--no-record"], "no-record")]
+    rows = []
+    for i, (label, extra, key) in enumerate(variants):
+        if args.only and args.only != key:
+            continue
+        env_extra = {"FORMATION_DEMO_PROFILE": args.profile} if args.profile else {}
+        rows.append(run_variant(label, args, base / key, extra, env_extra, 100 + (domain + i) % 50))
+    if args.profile:
+        for key in ("record", "no-record"):
+            for name in args.profile.split(","):
+                prof = base / key / "logs" / f"{name}.prof"
+                if prof.exists():
+                    print(f"\n--- cProfile of {name} ({key}), top {args.top} by cumulative time")
+                    pstats.Stats(str(prof)).strip_dirs().sort_stats("cumulative").print_stats(
+                        args.top
+                    )
+                    print(f"--- top {args.top} by own time")
+                    pstats.Stats(str(prof)).strip_dirs().sort_stats("tottime").print_stats(args.top)
+                    break
+            else:
+                continue
+            break
+    if not args.keep:
+        shutil.rmtree(base, ignore_errors=True)
+    return 0 if all(rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,130 @@
+"""``formation_exosystem``: the only source of the disturbances d_i (eq. (3)).
+
+Holds ``w_i`` for every robot (one ``RobotGroup`` of one per robot) and
+publishes ``/robot_i/disturbance`` = d_i(t_k) for k = 0..K, advancing
+``w(t_{k+1}) = exp(Φ^σ h) w(t_k)`` exactly as ``simulate_sampled`` does
+(``mismatched = k >= k_mismatch``).
+
+Lockstep: runs ahead of the plants by at most ``window`` steps (default 200,
+below the disturbance QoS depth 1000), paced by the supervisor's ``/clock``
+(the progress of the slowest robot).  Realtime: publishes d(t_k) on a timer
+at the rate (ROS clock; see ``robot.py`` for the clock).
+
+Parameters: ``scenario``, ``mode``, ``rate`` (0 = scenario's),
+``expect_recorder``, ``window``, and rclpy's ``use_sim_time``.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from geometry_msgs.msg import WrenchStamped
+from rosgraph_msgs.msg import Clock as ClockMsg
+
+from formation_control.core.scenario import Scenario
+from formation_control.core.simulation import RobotGroup
+
+from . import conversions as cv
+from .base import FormationNode
+from .common import (
+    QOS_CLOCK,
+    QOS_DIST,
+    ConfigError,
+    expected_subscribers,
+    run_nodes,
+    topic_disturbance,
+)
+
+__all__ = ["ExosystemNode", "main"]
+
+EXO_PARAMS = {"window": (200, "lockstep: steps the exosystem may run ahead of the slowest robot")}
+
+
+class ExosystemNode(FormationNode):
+    def __init__(self, scenario: Scenario | None = None, **kwargs):
+        super().__init__(
+            "formation_exosystem", scenario=scenario, extra_params=EXO_PARAMS, **kwargs
+        )
+        self.window = int(self.params["window"])
+        if not 1 <= self.window < 1000:
+            raise ConfigError(
+                "parameter 'window' must be in [1, 999] (disturbance QoS depth 1000), "
+                f"not {self.window}"
+            )
+        sc = self.sc
+        self.groups = [RobotGroup(sc, [i]) for i in range(sc.n_robots)]
+        self.names = [r.name for r in sc.robots]
+        self.w = [g.initial_exosystem() for g in self.groups]
+        exp = expected_subscribers(sc, self.expect_recorder, self.intra_process)
+        self.pubs = []
+        for name in self.names:
+            p = self.create_publisher(WrenchStamped, topic_disturbance(name), QOS_DIST)
+            self.barrier(p, exp[topic_disturbance(name)])
+            self.pubs.append(p)
+        self.create_subscription(ClockMsg, "/clock", self._on_clock, QOS_CLOCK)
+        self.k = 0  # next step to publish
+        self.progress = 0
+        self._codecs = [cv.WrenchCodec(f"{name}/base_link") for name in self.names]
+
+    def _on_clock(self, msg: ClockMsg) -> None:
+        if self.schedule is None:
+            return
+        self.progress = max(self.progress, cv.time_to_step(msg.clock, self.schedule.rate))
+        self._pump()
+
+    def start(self) -> None:
+        if self.mode == "realtime":
+            self.create_timer(self.h, self._rt_tick)
+        else:
+            self._pump()
+
+    def _publish_one(self) -> None:
+        sch = self.schedule
+        k = self.k
+        mism = k >= sch.k_mismatch
+        for j, g in enumerate(self.groups):
+            d = g.disturbance(self.w[j])
+            self.pubs[j].publish(self._codecs[j].encode(k, sch.rate, d[0]))
+            if k < sch.n_steps:
+                self.w[j] = g.exosystem_step(self.w[j], self.h, mism)
+        self.k = k + 1
+
+    def _pump(self) -> None:
+        if not self.ready or self.mode != "lockstep":
+            return
+        last = min(self.schedule.n_steps, self.progress + self.window)
+        while self.k <= last:
+            self._publish_one()
+
+    def _rt_tick(self) -> None:
+        sch = self.schedule
+        t = self.get_clock().now().nanoseconds * 1e-9
+        if not self.get_parameter("use_sim_time").value:
+            t -= getattr(sch, "start_time", 0.0) or 0.0
+        k_now = min(int(round(t * sch.rate)), sch.n_steps)
+        # advance w exactly to k_now (step by step), publish d(t_k_now) once
+        while self.k < k_now:
+            k = self.k
+            for j, g in enumerate(self.groups):
+                self.w[j] = g.exosystem_step(self.w[j], self.h, k >= sch.k_mismatch)
+            self.k = k + 1
+        if self.k == k_now and self.k <= sch.n_steps:
+            for j, g in enumerate(self.groups):
+                d = g.disturbance(self.w[j])
+                self.pubs[j].publish(self._codecs[j].encode(k_now, sch.rate, d[0]))
+
+
+def main(args=None) -> int:
+    from rclpy.task import Future
+
+    def build():
+        node = ExosystemNode()
+        done = Future()
+        node.on_finished = lambda: done.done() or done.set_result("finished")
+        return [node], done
+
+    return run_nodes("formation_exosystem", build, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,456 @@
+"""End-to-end tests of ``formation_demo``: one process per robot, the exosystem, the
+supervisor and the recorder, started by the demo exactly as ``ros2 run`` would.
+
+Every demo run gets its own ``ROS_DOMAIN_ID`` (100..149, from pid + counter) and
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.  Tests that need the ROS nodes or the
+analysis skip (with the reason) while those modules are missing.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import itertools
+import json
+import math
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIO = REPO / "config" / "paper_scenario.yaml"
+SHORT = 3.0  # s simulated in the lockstep comparison run
+FULL_BUDGET = 60.0  # s wall: the full 40 s variant runs only if predicted below this
+_counter = itertools.count()
+
+NODE_MODULES = ("robot", "exosystem", "supervisor", "recorder")
+
+
+def _have(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+_missing = [m for m in NODE_MODULES if not _have(f"formation_control.nodes.{m}")]
+_missing += [m for m in ("tools.analyze", "core.outputs") if not _have(f"formation_control.{m}")]
+needs_nodes = pytest.mark.skipif(
+    bool(_missing), reason=f"not written yet: formation_control.{{{', '.join(_missing)}}}"
+)
+
+
+def _demo_cmd() -> list[str]:
+    exe = shutil.which("formation_demo")
+    if exe:
+        return [exe]
+    return [
+        sys.executable,
+        "-c",
+        "import sys; from formation_control.tools.demo import main; sys.exit(main())",
+    ]
+
+
+def _env(**extra) -> dict:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(100 + (os.getpid() * 7 + next(_counter)) % 50)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["PYTHONUNBUFFERED"] = "1"
+    env.update(extra)
+    return env
+
+
+def run_demo(*args, timeout=600, **env):
+    t0 = time.monotonic()
+    proc = subprocess.run(
+        _demo_cmd() + [str(a) for a in args],
+        env=_env(**env),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        stdin=subprocess.DEVNULL,
+    )
+    proc.wall = time.monotonic() - t0
+    return proc
+
+
+def _fail_msg(proc, out: Path | None = None) -> str:
+    text = f"rc={proc.returncode}\n--- stdout\n{proc.stdout[-3000:]}"
+    text += f"\n--- stderr\n{proc.stderr[-3000:]}"
+    if out is not None and (out / "logs").is_dir():
+        for f in sorted((out / "logs").glob("*.err")):
+            tail = f.read_text(errors="replace")[-800:]
+            if tail.strip():
+                text += f"\n--- {f.name}\n{tail}"
+    return text
+
+
+# --------------------------------------------------------------------------- CSV compare
+def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
+    with open(path, newline="") as f:
+        rows = [r for r in csv.reader(f) if r and not r[0].startswith("#")]
+    return rows[0], rows[1:]
+
+
+def _wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def assert_csv_close(got: Path, ref: Path, tol: float = 1e-9) -> None:
+    gh, grows = _read_csv(got)
+    rh, rrows = _read_csv(ref)
+    assert gh == rh, f"columns differ: {sorted(set(gh) ^ set(rh))}"
+    assert len(grows) == len(rrows), f"{len(grows)} rows vs {len(rrows)} in the reference"
+    worst = (0.0, None, None)
+    for j, name in enumerate(gh):
+        g = [r[j] for r in grows]
+        r = [r[j] for r in rrows]
+        try:
+            ga = np.array(g, dtype=float)
+            ra = np.array(r, dtype=float)
+        except ValueError:
+            assert g == r, f"column {name} differs"
+            continue
+        diff = ga - ra
+        if name.endswith("_phi"):  # headings from a bag are yaw of a quaternion: compare mod 2π
+            diff = _wrap(diff)
+        err = np.abs(diff) / np.maximum(1.0, np.abs(ra))
+        err = np.where(np.isnan(ga) & np.isnan(ra), 0.0, err)
+        k = int(np.nanargmax(err)) if err.size else 0
+        if err.size and err[k] > worst[0]:
+            worst = (float(err[k]), name, k)
+    assert worst[0] <= tol, f"column {worst[1]} row {worst[2]}: error {worst[0]:.3g} > {tol:g}"
+
+
+def _reference(duration: float, out: Path):
+    from formation_control.core.outputs import write_outputs
+    from formation_control.core.scenario import load_scenario
+    from formation_control.core.simulation import simulate
+
+    sc = load_scenario(SCENARIO)
+    res = simulate(sc, time="sampled", rate=sc.rate, duration=duration)
+    out.mkdir(parents=True, exist_ok=True)
+    write_outputs(res, out)
+    return sc, res
+
+
+def _recorder_counts(out: Path) -> dict[str, int]:
+    """Counts of the recorder's closing log line ``bag ... closed: N messages ... (t=n, ...)``."""
+    text = (out / "logs" / "recorder.err").read_text(errors="replace")
+    text += (out / "logs" / "recorder.out").read_text(errors="replace")
+    m = re.findall(r"closed: \d+ messages[^(]*\(([^)]*)\)", text)
+    assert m, "the recorder did not log its closing counts"
+    return {k.strip(): int(v) for k, v in (kv.split("=") for kv in m[-1].split(","))}
+
+
+# --------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo_lockstep") / "run"
+    proc = run_demo("--scenario", SCENARIO, "--mode", "lockstep", "--duration", SHORT, "--out", out)
+    return out, proc
+
+
+# --------------------------------------------------------------------------- (a) lockstep
+@needs_nodes
+def test_lockstep_matches_sampled_simulation(lockstep_run, tmp_path):
+    out, proc = lockstep_run
+    assert proc.returncode == 0, _fail_msg(proc, out)
+    for name in ("bag", "timeseries.csv", "metrics.json", "figure2.png", "paths.png"):
+        assert (out / name).exists(), f"{name} missing\n{_fail_msg(proc, out)}"
+    assert "Traceback" not in proc.stderr
+    sc, ref = _reference(SHORT, tmp_path / "ref")
+    assert_csv_close(out / "timeseries.csv", tmp_path / "ref" / "timeseries.csv")
+
+    # the arrays themselves, not only their CSV rendering
+    from formation_control.tools.analyze import analyze
+
+    res = analyze(out / "bag", tmp_path / "again", sc)
+    assert res.t.shape == ref.t.shape
+    np.testing.assert_allclose(res.t, ref.t, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(res.q[..., :2], ref.q[..., :2], rtol=1e-9, atol=1e-9, err_msg="x, y")
+    np.testing.assert_allclose(
+        _wrap(res.q[..., 2] - ref.q[..., 2]), 0.0, rtol=0, atol=1e-9, err_msg="phi"
+    )
+    for key in ("nu", "u", "d"):
+        np.testing.assert_allclose(
+            getattr(res, key), getattr(ref, key), rtol=1e-9, atol=1e-9, err_msg=key
+        )
+    for i, (a, b) in enumerate(zip(res.xi_hat, ref.xi_hat, strict=True)):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9, err_msg=f"xi_hat robot {i + 1}")
+
+
+@needs_nodes
+def test_lockstep_full_duration(lockstep_run, tmp_path):
+    """The whole 40 s paper scenario, only when the short run predicts it fits in FULL_BUDGET."""
+    out_short, proc_short = lockstep_run
+    if proc_short.returncode != 0:
+        pytest.skip("short lockstep run failed")
+    from formation_control.core.scenario import load_scenario
+
+    full = load_scenario(SCENARIO).schedule.duration
+    predicted = proc_short.wall * full / SHORT
+    if predicted > FULL_BUDGET and not os.environ.get("FC_TEST_FULL_DEMO"):
+        pytest.skip(
+            f"full run predicted {predicted:.0f} s > {FULL_BUDGET:.0f} s "
+            "(FC_TEST_FULL_DEMO=1 forces it)"
+        )
+    out = tmp_path / "full"
+    proc = run_demo("--duration", full, "--out", out)
+    assert proc.returncode == 0, _fail_msg(proc, out)
+    _reference(full, tmp_path / "ref")
+    assert_csv_close(out / "timeseries.csv", tmp_path / "ref" / "timeseries.csv")
+
+
+# --------------------------------------------------------------------------- (b) bag counts
+@needs_nodes
+def test_bag_counts_match_published(lockstep_run):
+    out, proc = lockstep_run
+    assert proc.returncode == 0, _fail_msg(proc, out)
+    from formation_control.core.scenario import load_scenario
+    from formation_control.tools.bag_reader import read_run
+
+    sc = load_scenario(SCENARIO)
+    run = read_run(out / "bag")
+    counts = run["counts"]
+    # 1. the bag holds what the recorder says it received
+    logged = _recorder_counts(out)
+    assert {k: counts.get(k, 0) for k in logged} == logged
+    # 2. and that is what the nodes publish: one message per control step k = 0..K
+    K = int(round(SHORT * sc.rate))
+    n_log = int(round(SHORT * sc.log_rate)) + 1
+    expected = {}
+    for r in sc.robots:
+        expected[f"/{r.name}/odom"] = K + 1
+        expected[f"/{r.name}/control"] = K + 1
+        expected[f"/{r.name}/disturbance"] = K + 1
+        expected[f"/{r.name}/estimates"] = n_log
+    for l in range(1, sc.graph.incidence.shape[1] + 1):
+        expected[f"/formation/edge_{l}"] = K + 1
+    got = {k: counts.get(k, 0) for k in expected}
+    assert got == expected, {k: (got[k], v) for k, v in expected.items() if got[k] != v}
+    # phases: nominal ... finished, each once, in order
+    phases = [p for _, p in run["phases"]]
+    assert phases[0] == "nominal" and phases[-1] == "finished", phases
+    assert len(phases) == len(set(phases)), phases
+    # /clock: lockstep publishes the slowest robot's progress (seen at the log rate)
+    assert counts.get("/clock", 0) >= 1, counts.get("/clock")
+
+
+# --------------------------------------------------------------------------- (c) signals
+def _pids_from_output(text: str) -> dict[str, int]:
+    return {
+        m.group(1): int(m.group(2)) for m in re.finditer(r"\[demo\] started (\S+) pid (\d+)", text)
+    }
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+
+
+def _interrupt_midrun(sig: int, tmp_path: Path, libexec: str | None = None):
+    out = tmp_path / "run"
+    env = _env(**({"FORMATION_DEMO_LIBEXEC": libexec} if libexec else {}))
+    proc = subprocess.Popen(
+        _demo_cmd() + ["--duration", "40", "--out", str(out)],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+        text=True,
+    )
+    lines = []
+    deadline = time.monotonic() + 120
+    try:
+        # wait until sim time advances (a progress line with t > 1 s)
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            m = re.search(r"\[demo\] t=([0-9.]+)/", line)
+            if m and float(m.group(1)) > 1.0:
+                break
+        pids = _pids_from_output("".join(lines))
+        assert len(pids) >= 4, (
+            "".join(lines) + proc.stderr.read() if proc.poll() is not None else "".join(lines)
+        )
+        assert proc.poll() is None, "demo ended before the signal"
+        proc.send_signal(sig)
+        t0 = time.monotonic()
+        rest, err = proc.communicate(timeout=10)
+        gone = None
+        while time.monotonic() - t0 < 5:
+            if not any(_alive(p) for p in pids.values()):
+                gone = time.monotonic() - t0
+                break
+            time.sleep(0.02)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc, out, pids, gone, "".join(lines) + rest, err
+
+
+@needs_nodes
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_stops_everything(sig, tmp_path):
+    proc, out, pids, gone, stdout, stderr = _interrupt_midrun(sig, tmp_path)
+    alive = [n for n, p in pids.items() if _alive(p)]
+    assert gone is not None and gone <= 2.0, f"still alive after 5 s: {alive}"
+    assert proc.returncode == 128 + sig, f"rc={proc.returncode}\n{stderr}"
+    assert "Traceback" not in stderr
+    from rosbags.rosbag2 import Reader
+
+    with Reader(out / "bag") as reader:
+        assert reader.message_count > 0
+
+
+_STAND_IN = r"""
+import os, sys, time
+import rclpy
+from rclpy.qos import QoSProfile, DurabilityPolicy, ReliabilityPolicy, HistoryPolicy
+from std_msgs.msg import String
+from rosgraph_msgs.msg import Clock
+role = os.path.basename(sys.argv[0])
+params = dict(sys.argv[i + 1].split(":=", 1) for i, a in enumerate(sys.argv) if a == "-p")
+rclpy.init()
+node = rclpy.create_node("stand_in_" + role[10:] + params.get("robot_id", ""))
+if os.environ.get("STAND_IN_FAIL") == params.get("robot_id", role):
+    time.sleep(1.0)
+    sys.stderr.write("Traceback (most recent call last):\nRuntimeError: boom from stand-in\n")
+    sys.exit(3)
+try:
+    if role == "formation_supervisor":
+        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        ph = node.create_publisher(String, "/formation/phase", latched)
+        ck = node.create_publisher(Clock, "/clock", 10)
+        dur = float(params.get("duration", "3.0"))
+        ph.publish(String(data="nominal"))
+        t0 = time.monotonic()
+        while (t := time.monotonic() - t0) < dur:
+            m = Clock()
+            m.clock.sec, m.clock.nanosec = int(t), int((t % 1) * 1e9)
+            ck.publish(m)
+            time.sleep(0.01)
+        ph.publish(String(data="finished"))
+        time.sleep(0.5)
+    else:
+        rclpy.spin(node)
+except KeyboardInterrupt:
+    pass
+"""
+
+
+@pytest.fixture
+def stand_ins(tmp_path):
+    """A directory of stand-in robot/exosystem/supervisor executables (and the real recorder)."""
+    d = tmp_path / "bin"
+    d.mkdir()
+    script = d / "stand_in.py"
+    script.write_text(f"#!{sys.executable}\n{_STAND_IN}")
+    script.chmod(0o755)
+    for name in ("formation_robot", "formation_exosystem", "formation_supervisor"):
+        (d / name).symlink_to(script)
+    rec = d / "formation_recorder"
+    rec.write_text(
+        f"#!{sys.executable}\nimport sys\n"
+        "from formation_control.nodes.recorder import main\nsys.exit(main())\n"
+    )
+    rec.chmod(0o755)
+    return str(d)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_stops_stand_ins(sig, tmp_path, stand_ins):
+    """The demo's process handling alone, with stand-ins for robot/exosystem/supervisor."""
+    proc, out, pids, gone, stdout, stderr = _interrupt_midrun(sig, tmp_path, stand_ins)
+    alive = [n for n, p in pids.items() if _alive(p)]
+    assert gone is not None and gone <= 2.0, f"still alive after 5 s: {alive}"
+    assert proc.returncode == 128 + sig, f"rc={proc.returncode}\n{stderr}"
+    assert "Traceback" not in stderr
+    assert json.loads((out / "pids.json").read_text())["pgid"] == pids["recorder"]
+    from rosbags.rosbag2 import Reader
+
+    with Reader(out / "bag") as reader:  # closed properly; the stand-ins do not wait for it
+        assert reader.message_count >= 0
+
+
+def test_child_failure_is_reported(tmp_path, stand_ins):
+    out = tmp_path / "run"
+    proc = run_demo(
+        "--duration",
+        30,
+        "--out",
+        out,
+        timeout=120,
+        FORMATION_DEMO_LIBEXEC=stand_ins,
+        STAND_IN_FAIL="robot_2",
+    )
+    assert proc.returncode not in (0, None)
+    err = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(err) == 1 and "robot_2" in err[0] and "boom from stand-in" in err[0], proc.stderr
+    pids = _pids_from_output(proc.stdout)
+    assert pids and not any(_alive(p) for p in pids.values())
+
+
+# --------------------------------------------------------------------------- (d) bad input
+@pytest.mark.parametrize(
+    "args, word",
+    [
+        (["--scenario", "/nonexistent/scenario.yaml"], "scenario"),
+        (["--mode", "warp"], "mode"),
+        (["--rate", "-10"], "rate"),
+        (["--rate", "nan"], "rate"),
+        (["--duration", "-1"], "duration"),
+    ],
+    ids=["missing-scenario", "bad-mode", "negative-rate", "nan-rate", "negative-duration"],
+)
+def test_bad_input(args, word, tmp_path):
+    proc = run_demo(*args, "--out", tmp_path / "run", timeout=60)
+    assert proc.returncode == 2, _fail_msg(proc)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr and word in lines[0]
+    assert not (tmp_path / "run").exists()
+
+
+def test_bad_scenario_content(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(SCENARIO.read_text().replace("lambda_z: 2.0", "lambda_z: -2.0"))
+    proc = run_demo("--scenario", bad, "--out", tmp_path / "run", timeout=60)
+    assert proc.returncode == 2, _fail_msg(proc)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+
+
+# --------------------------------------------------------------------------- (e) realtime
+@needs_nodes
+def test_realtime_formation_converges(tmp_path):
+    out = tmp_path / "run"
+    # 200 Hz: seven Python processes on two cores cannot hold 1 kHz in real time
+    proc = run_demo("--mode", "realtime", "--rate", 200, "--duration", 8, "--out", out)
+    assert proc.returncode == 0, _fail_msg(proc, out)
+    from formation_control.core.scenario import load_scenario
+    from formation_control.core.simulation import fleet_norms
+    from formation_control.tools.analyze import analyze
+
+    sc = load_scenario(SCENARIO)
+    res = analyze(out / "bag", tmp_path / "again", sc)
+    e = fleet_norms(sc, res.q, res.nu, res.u, res.d)["formation_error"]
+    assert res.t[-1] > 7.0, res.t[-1]
+    assert math.isfinite(e[-1]) and e[-1] < 0.01 * e[0], (e[0], e[-1])
