@@ -28,7 +28,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "config" / "paper_scenario.yaml"
 SHORT = 3.0  # s simulated in the lockstep comparison run
-FULL_BUDGET = 60.0  # s wall: the full 40 s variant runs only if predicted below this
+FULL_BUDGET = 400.0  # s wall: the full 40 s variant runs only if predicted below this
 _counter = itertools.count()
 
 NODE_MODULES = ("robot", "exosystem", "supervisor", "recorder")
@@ -104,7 +104,8 @@ def _wrap(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
-def assert_csv_close(got: Path, ref: Path, tol: float = 1e-9) -> None:
+def assert_csv_close(got: Path, ref: Path, tol: float = 1e-9, xi_tol: float | None = None) -> None:
+    """Every column within ``tol`` (relative to max(1, |ref|)); the estimates within ``xi_tol``."""
     gh, grows = _read_csv(got)
     rh, rrows = _read_csv(ref)
     assert gh == rh, f"columns differ: {sorted(set(gh) ^ set(rh))}"
@@ -124,6 +125,8 @@ def assert_csv_close(got: Path, ref: Path, tol: float = 1e-9) -> None:
             diff = _wrap(diff)
         err = np.abs(diff) / np.maximum(1.0, np.abs(ra))
         err = np.where(np.isnan(ga) & np.isnan(ra), 0.0, err)
+        if xi_tol is not None and "_xi_hat" in name:
+            err = err * (tol / xi_tol)  # reported in units of tol
         k = int(np.nanargmax(err)) if err.size else 0
         if err.size and err[k] > worst[0]:
             worst = (float(err[k]), name, k)
@@ -204,10 +207,31 @@ def test_lockstep_full_duration(lockstep_run, tmp_path):
             "(FC_TEST_FULL_DEMO=1 forces it)"
         )
     out = tmp_path / "full"
-    proc = run_demo("--duration", full, "--out", out)
+    proc = run_demo("--duration", full, "--out", out, timeout=900)
     assert proc.returncode == 0, _fail_msg(proc, out)
     _reference(full, tmp_path / "ref")
-    assert_csv_close(out / "timeseries.csv", tmp_path / "ref" / "timeseries.csv")
+    # states, inputs, disturbances and the three norms within 1e-9; the estimates
+    # within ten times their sensitivity to a one-ulp change of one initial
+    # coordinate (the whitened Γ amplifies round-off in weakly excited directions;
+    # test_ros_lockstep.py measures the same)
+    import copy
+
+    from formation_control.core.simulation import simulate_sampled
+
+    sc = load_scenario(SCENARIO)
+    ref = simulate_sampled(sc, sc.rate, full)
+    sc2 = copy.deepcopy(sc)
+    sc2.robots[1].initial_pose[0] = np.nextafter(sc2.robots[1].initial_pose[0], np.inf)
+    ref2 = simulate_sampled(sc2, sc.rate, full)
+    sens = max(
+        float((np.abs(a - b) / np.maximum(1.0, np.abs(a))).max())
+        for a, b in zip(ref.xi_hat, ref2.xi_hat, strict=True)
+    )
+    assert_csv_close(
+        out / "timeseries.csv",
+        tmp_path / "ref" / "timeseries.csv",
+        xi_tol=max(1e-9, 10 * sens),
+    )
 
 
 # --------------------------------------------------------------------------- (b) bag counts
