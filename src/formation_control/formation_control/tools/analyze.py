@@ -93,30 +93,56 @@ def result_from_run(run: dict, scenario: Scenario) -> Result:
     n_log = int(np.floor(t_end * scenario.log_rate + 1e-9))
     steps = np.arange(n_log + 1) * every
     t = steps / rate
+
+    def sample(name, r, key_t, key_v, topic):
+        return _at_steps(r[key_t], r[key_v], steps, rate, f"/{name}/{topic}")
+
+    def estimates(name, spec, r):
+        est = np.asarray(r["xi_hat"])
+        p = spec.parametrization.size
+        if est.ndim != 2 or est.shape[1] != p:
+            raise BagError(f"/{name}/estimates: expected {p} estimates per message")
+        if est.shape[0] < n_log + 1:
+            raise BagError(
+                f"/{name}/estimates: {est.shape[0]} messages, {n_log + 1} logged samples expected"
+            )
+        return est[: n_log + 1]
+
+    return _build(run, scenario, sched, t, rate, sample, estimates)
+
+
+def _result_realtime(run: dict, scenario: Scenario, sched: dict) -> Result:
+    rate = float(sched.get("rate", scenario.rate))
+    robots = run["robot"]
+    t_end = min(float(robots[r.name]["t_odom"].max()) for r in scenario.robots)
+    t = np.arange(int(np.floor(t_end * scenario.log_rate + 1e-9)) + 1) / scenario.log_rate
+
+    def sample(name, r, key_t, key_v, topic):
+        return _held(r[key_t], r[key_v], t, f"/{name}/{topic}")
+
+    def estimates(name, spec, r):
+        return _held(r["t_est"], r["xi_hat"], t, f"/{name}/estimates")
+
+    return _build(run, scenario, sched, t, rate, sample, estimates)
+
+
+def _build(run, scenario, sched, t, rate, sample, estimates) -> Result:
+    """Assemble the :class:`Result`; ``sample``/``estimates`` pick the logged samples."""
     q, nu, u, d, xi_hat, freq, xi_true = [], [], [], [], [], [], []
     mis = t >= scenario.schedule.mismatch_time - 1e-12
-    for n, spec in zip(names, scenario.robots, strict=True):
-        r = robots[n]
-        qi = np.array(_at_steps(r["t_odom"], r["q"], steps, rate, f"/{n}/odom"))
+    for spec in scenario.robots:
+        n, r = spec.name, run["robot"][spec.name]
+        qi = np.array(sample(n, r, "t_odom", "q", "odom"))
         # the odometry carries φ as a quaternion (yaw in (-π, π]); the plant's φ is
         # continuous, so unwrap it along the samples (only cos φ, sin φ enter the math)
         qi[:, 2] = np.unwrap(qi[:, 2], period=2 * np.pi)
         q.append(qi)
-        nu.append(_at_steps(r["t_odom"], r["nu"], steps, rate, f"/{n}/odom"))
-        u.append(_at_steps(r["t_u"], r["u"], steps, rate, f"/{n}/control"))
-        d.append(_at_steps(r["t_d"], r["d"], steps, rate, f"/{n}/disturbance"))
-        est = np.asarray(r["xi_hat"])
-        p = spec.parametrization.size
-        if est.ndim != 2 or est.shape[1] != p:
-            raise BagError(f"/{n}/estimates: expected {p} estimates per message")
-        if est.shape[0] < n_log + 1:
-            raise BagError(
-                f"/{n}/estimates: {est.shape[0]} messages, {n_log + 1} logged samples expected"
-            )
-        xi_hat.append(est[: n_log + 1])
-        freq.append(
-            np.where(mis[:, None], spec.true_frequencies(True), spec.true_frequencies(False))
-        )
+        nu.append(sample(n, r, "t_odom", "nu", "odom"))
+        u.append(sample(n, r, "t_u", "u", "control"))
+        d.append(sample(n, r, "t_d", "d", "disturbance"))
+        xi_hat.append(estimates(n, spec, r))
+        f_nom, f_true = spec.true_frequencies(False), spec.true_frequencies(True)
+        freq.append(np.where(mis[:, None], f_true, f_nom))
         xi_true.append(
             np.where(mis[:, None], spec.true_parameters(True), spec.true_parameters(False))
         )
@@ -131,48 +157,7 @@ def result_from_run(run: dict, scenario: Scenario) -> Result:
         xi_hat=xi_hat,
         frequency=freq,
         xi_true=xi_true,
-        mode=f"bag ({sched.get('mode', 'unknown')})",
-        rate=rate,
-        adaptation=bool(sched.get("adaptation", True)),
-        meta={"bag": str(run["path"]), "message_counts": run["counts"]},
-    )
-
-
-def _result_realtime(run: dict, scenario: Scenario, sched: dict) -> Result:
-    rate = float(sched.get("rate", scenario.rate))
-    names = [r.name for r in scenario.robots]
-    robots = run["robot"]
-    t_end = min(float(robots[n]["t_odom"].max()) for n in names)
-    t = np.arange(int(np.floor(t_end * scenario.log_rate + 1e-9)) + 1) / scenario.log_rate
-    mis = t >= scenario.schedule.mismatch_time - 1e-12
-    q, nu, u, d, xi_hat, freq, xi_true = [], [], [], [], [], [], []
-    for n, spec in zip(names, scenario.robots, strict=True):
-        r = robots[n]
-        qi = np.array(_held(r["t_odom"], r["q"], t, f"/{n}/odom"))
-        qi[:, 2] = np.unwrap(qi[:, 2], period=2 * np.pi)
-        q.append(qi)
-        nu.append(_held(r["t_odom"], r["nu"], t, f"/{n}/odom"))
-        u.append(_held(r["t_u"], r["u"], t, f"/{n}/control"))
-        d.append(_held(r["t_d"], r["d"], t, f"/{n}/disturbance"))
-        xi_hat.append(_held(r["t_est"], r["xi_hat"], t, f"/{n}/estimates"))
-        freq.append(
-            np.where(mis[:, None], spec.true_frequencies(True), spec.true_frequencies(False))
-        )
-        xi_true.append(
-            np.where(mis[:, None], spec.true_parameters(True), spec.true_parameters(False))
-        )
-    stack = lambda xs: np.stack(xs, axis=1)  # noqa: E731
-    return Result(
-        scenario=scenario,
-        t=t,
-        q=stack(q),
-        nu=stack(nu),
-        u=stack(u),
-        d=stack(d),
-        xi_hat=xi_hat,
-        frequency=freq,
-        xi_true=xi_true,
-        mode="bag (realtime)",
+        mode=f"bag ({sched.get('mode', 'lockstep')})",
         rate=rate,
         adaptation=bool(sched.get("adaptation", True)),
         meta={"bag": str(run["path"]), "message_counts": run["counts"]},
