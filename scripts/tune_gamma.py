@@ -12,7 +12,7 @@ makes every direction of ``ξ̃`` converge at a rate close to ``c`` (1/s) while
 ``ε`` caps the gain of the directions the regressor barely excites (the
 paper's seven columns span 12 orders of magnitude and are strongly
 correlated; ``ε = 0`` makes the sampled loop diverge).  ``c = 10``,
-``ε = 0.01`` are the values in ``config/paper_scenario.yaml``
+``ε = 0.1`` are the values in ``config/paper_scenario.yaml``
 (docs/reproduction.md lists the sweep).
 
 Usage: python scripts/tune_gamma.py SCENARIO [--rate HZ] [--c C] [--eps EPS]
@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("scenario")
     ap.add_argument("--rate", type=float, default=None, help="control rate (Hz)")
     ap.add_argument("--c", type=float, default=10.0, help="target convergence rate (1/s)")
-    ap.add_argument("--eps", type=float, default=0.01, help="regularization ε")
+    ap.add_argument("--eps", type=float, default=0.1, help="regularization ε")
     args = ap.parse_args(argv)
     from formation_control.core.scenario import ScenarioError, load_scenario
 

@@ -111,7 +111,7 @@ def test_lockstep_equals_simulate_sampled(run):
         xi_ros.append(np.asarray(c["xi"]))
     print(f"max |ROS - simulate_sampled| = {err:.3e} (q, nu, u, d)")
     assert err < 1e-9
-    # ξ̂: the whitened Γ (up to 4e17) amplifies round-off in the directions the
+    # ξ̂: the whitened Γ (entries up to 5e16) amplifies round-off in the directions the
     # regressor barely excites, so ξ̂ is sensitive to 1-ulp differences (the yaw's
     # trip through the quaternion, the order of the edge sums).  Bound the ROS
     # run's ξ̂ difference by that sensitivity: two references that differ by one
