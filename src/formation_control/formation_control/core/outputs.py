@@ -120,7 +120,7 @@ def metrics(result: Result) -> dict:
         "adaptation": result.adaptation,
         "duration": T,
         "samples": int(t.size),
-        "wall_time_s": result.wall_time,
+        "wall_time_s": result.wall_time or None,  # None: not a simulation (a bag)
         "phases": phases,
         "formation_error_initial": float(fe[0]),
         "formation_error_final": float(fe[-1]),
