@@ -210,28 +210,9 @@ def test_lockstep_full_duration(lockstep_run, tmp_path):
     proc = run_demo("--duration", full, "--out", out, timeout=900)
     assert proc.returncode == 0, _fail_msg(proc, out)
     _reference(full, tmp_path / "ref")
-    # states, inputs, disturbances and the three norms within 1e-9; the estimates
-    # within ten times their sensitivity to a one-ulp change of one initial
-    # coordinate (the whitened Γ amplifies round-off in weakly excited directions;
-    # test_ros_lockstep.py measures the same)
-    import copy
-
-    from formation_control.core.simulation import simulate_sampled
-
-    sc = load_scenario(SCENARIO)
-    ref = simulate_sampled(sc, sc.rate, full)
-    sc2 = copy.deepcopy(sc)
-    sc2.robots[1].initial_pose[0] = np.nextafter(sc2.robots[1].initial_pose[0], np.inf)
-    ref2 = simulate_sampled(sc2, sc.rate, full)
-    sens = max(
-        float((np.abs(a - b) / np.maximum(1.0, np.abs(a))).max())
-        for a, b in zip(ref.xi_hat, ref2.xi_hat, strict=True)
-    )
-    assert_csv_close(
-        out / "timeseries.csv",
-        tmp_path / "ref" / "timeseries.csv",
-        xi_tol=max(1e-9, 10 * sens),
-    )
+    # every column of every logged sample within 1e-9 (the sampled reference forms
+    # the measurements exactly as the nodes do: core.simulation.EdgeMeasurements)
+    assert_csv_close(out / "timeseries.csv", tmp_path / "ref" / "timeseries.csv")
 
 
 # --------------------------------------------------------------------------- (b) bag counts

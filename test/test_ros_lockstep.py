@@ -91,7 +91,7 @@ def test_lockstep_equals_simulate_sampled(run):
     print(f"\n{DURATION:g} s simulated in {wall:.1f} s wall: {K / wall:.0f} steps/s")
     ref = simulate_sampled(sc, sc.rate, DURATION)
     n_log = len(ref.t)
-    err = err_xi = sens = 0.0
+    err = err_xi = 0.0
     xi_ros = []
     for i, rb in enumerate(sc.robots):
         c = nodes[f"{rb.name}/controller"].log
@@ -109,25 +109,12 @@ def test_lockstep_equals_simulate_sampled(run):
         for got, want in pairs:
             err = max(err, float(np.abs(np.asarray(got) - want).max()))
         xi_ros.append(np.asarray(c["xi"]))
-    print(f"max |ROS - simulate_sampled| = {err:.3e} (q, nu, u, d)")
-    assert err < 1e-9
-    # ξ̂: the whitened Γ (entries up to 5e16) amplifies round-off in the directions the
-    # regressor barely excites, so ξ̂ is sensitive to 1-ulp differences (the yaw's
-    # trip through the quaternion, the order of the edge sums).  Bound the ROS
-    # run's ξ̂ difference by that sensitivity: two references that differ by one
-    # ulp in one initial coordinate.
-    import copy
-
-    sc2 = copy.deepcopy(sc)
-    x0 = sc2.robots[1].initial_pose  # robot_2 starts at x = 5: one ulp is 8.9e-16
-    x0[0] = np.nextafter(x0[0], np.inf)
-    ref2 = simulate_sampled(sc2, sc.rate, DURATION)
     for i in range(sc.n_robots):
         scale = np.maximum(1.0, np.abs(ref.xi_hat[i]))
         err_xi = max(err_xi, float((np.abs(xi_ros[i] - ref.xi_hat[i]) / scale).max()))
-        sens = max(sens, float((np.abs(ref2.xi_hat[i] - ref.xi_hat[i]) / scale).max()))
-    print(f"xi_hat: ROS vs reference {err_xi:.3e} relative; one-ulp sensitivity {sens:.3e}")
-    assert err_xi <= max(1e-9, 10 * sens)
+    print(f"max |ROS - simulate_sampled| = {err:.3e} (q, nu, u, d), {err_xi:.3e} (xi_hat, rel.)")
+    assert err < 1e-9
+    assert err_xi < 1e-9
     for n in nodes.values():
         assert n.dropped == 0
     if DURATION >= 40.0:

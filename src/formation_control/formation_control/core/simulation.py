@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 import time as _time
 from collections.abc import Callable
@@ -236,6 +237,59 @@ def _check_rates(scenario: Scenario, rate: float) -> int:
 
 
 # -------------------------------------------------------------------- sampled
+def odometry_yaw(phi: float) -> float:
+    """``φ`` as a receiver of the robot's odometry reads it (quaternion round trip).
+
+    The odometry carries ``(sin φ/2, cos φ/2)``; ``2·atan2`` gives φ back to an ulp.
+    The sampled scheme measures headings this way, exactly as the ROS nodes do.
+    """
+    half = 0.5 * float(phi)
+    return 2.0 * math.atan2(math.sin(half), math.cos(half))
+
+
+class EdgeMeasurements:
+    """What the controllers measure at a sample, formed exactly as in the ROS graph.
+
+    Edge ``l = (i, j)`` is measured by robot i's plant: ``z_l = r_i - r_j`` from
+    its own state and robot j's odometry (heading through :func:`odometry_yaw`);
+    each controller reads its own odometry and sums its incident edges with the
+    arithmetic of :func:`controller.incidence_sum`, in the order of
+    ``graph.incident_edges``.
+    """
+
+    def __init__(self, graph, d_ac: np.ndarray):
+        self.graph, self.d_ac = graph, d_ac
+        inc = [graph.incident_edges(i) for i in range(graph.n_nodes)]
+        width = max(len(x) for x in inc)
+        # incident edges padded to a common width with sign 0 (adds exact zeros)
+        self.edge = np.zeros((graph.n_nodes, width), dtype=int)
+        self.sign = np.zeros((graph.n_nodes, width, 1))
+        for i, edges in enumerate(inc):
+            for c, (l, b) in enumerate(edges):
+                self.edge[i, c], self.sign[i, c, 0] = l, b
+
+    def _sum(self, values: np.ndarray) -> np.ndarray:
+        # the arithmetic of controller.incidence_sum, for every robot at once
+        acc = self.sign[:, 0] * values[self.edge[:, 0]]
+        for c in range(1, self.edge.shape[1]):
+            acc = acc + self.sign[:, c] * values[self.edge[:, c]]
+        return acc
+
+    def __call__(self, q: np.ndarray, nu: np.ndarray):
+        """``(φ measured (N,), s (N, 2), ṡ (N, 2))`` for states ``q (N, 3)``, ``nu (N, 2)``."""
+        g, d_ac = self.graph, self.d_ac
+        phi = np.array([odometry_yaw(x) for x in q[:, 2]])
+        q_odom = q.copy()
+        q_odom[:, 2] = phi
+        r = model.front_point(q, d_ac)
+        rd = model.front_velocity(q, nu, d_ac)
+        r_odom = model.front_point(q_odom, d_ac)
+        rd_odom = model.front_velocity(q_odom, nu, d_ac)
+        z = r[g.positive] - r_odom[g.negative]
+        zd = rd[g.positive] - rd_odom[g.negative]
+        return phi, self._sum(z - g.z_star), self._sum(zd)
+
+
 def simulate_sampled(
     scenario: Scenario,
     rate: float | None = None,
@@ -262,8 +316,7 @@ def simulate_sampled(
         w.append(g.initial_exosystem())
         states.append(g.initial_controller())
     d_ac = np.array([r.d_ac for r in scenario.robots])
-    laplacian = graph.laplacian_op()  # (B ⊗ I₂) z̃ = L r - B z*
-    offset = graph.incidence_sum(graph.z_star)
+    measure = EdgeMeasurements(graph, d_ac)
     u = np.zeros((n_rob, 2))
     d0 = np.zeros((n_rob, 2))
     d1 = np.zeros((n_rob, 2))
@@ -275,15 +328,12 @@ def simulate_sampled(
     t0 = _time.perf_counter()
     for k in range(n_steps + 1):
         mism, adapt = k >= k_mis, (k >= k_ada) and adaptation
-        r = model.front_point(q, d_ac)
-        rd = model.front_velocity(q, nu, d_ac)
-        s = laplacian @ r - offset
-        sd = laplacian @ rd
+        phi, s, sd = measure(q, nu)
         for g, wg in zip(groups, w, strict=True):
             d0[g.indices] = g.disturbance(wg)
         for j, g in enumerate(groups):
             idx = slice(None) if single else g.indices
-            out = g.controller.output(states[j], nu[idx], q[idx, 2], s[idx], sd[idx])
+            out = g.controller.output(states[j], nu[idx], phi[idx], s[idx], sd[idx])
             u[idx] = out.u
             if k % every == 0 and j == 0:
                 logs["t"].append(k * h)
