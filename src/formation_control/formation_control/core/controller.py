@@ -134,14 +134,13 @@ class Controller:
         self.NM0 = self.N * self.M0[:, None, :]
         self.HN = self.H @ self.N
         self.HNM0 = self.HN * self.M0[:, None, :]
-        # ρ = Ca·a + Cb·b + cF F₁ as two matrix products: (n, 2p, m) @ (n, m)
-        self._Ca = np.asarray(Ca, float).transpose(0, 2, 1, 3).reshape(n, 2 * p, m)
-        self._Cb = np.asarray(Cb, float).transpose(0, 2, 1, 3).reshape(n, 2 * p, m)
+        # ρ = Ca·a + Cb·b + cF F₁: the a, b part as one product (n, 2p, 2m) @ (n, 2m)
+        Ca = np.asarray(Ca, float).transpose(0, 2, 1, 3).reshape(n, 2 * p, m)
+        Cb = np.asarray(Cb, float).transpose(0, 2, 1, 3).reshape(n, 2 * p, m)
         self._cF = np.asarray(cF, float)
         # fused operators (fewer, larger products per evaluation; same math):
         # W_Z Z = (N M⁰ Z, N M¹(Z), K_Z Z, H N M⁰ Z, H N M¹(Z))
         Nm1 = self.N * self.m1[:, None, :]
-        self._m = m
         self._WZ = np.concatenate(
             [self.NM0, Nm1, self.K_Z, self.HNM0, self.HN * self.m1[:, None, :]], axis=1
         )
@@ -149,7 +148,7 @@ class Controller:
         zeros = np.zeros((n, 2, m))
         self._Wab = np.concatenate(
             [
-                np.concatenate([self._Ca, self._Cb], axis=2),
+                np.concatenate([Ca, Cb], axis=2),
                 np.concatenate([self.R0, zeros], axis=2),
             ],
             axis=1,
@@ -178,7 +177,7 @@ class Controller:
 
     def output(self, state: ControllerState, nu, phi, s, sdot) -> ControlOutput:
         """Evaluate (23) for the group; see the module docstring for the formulas."""
-        m, n, p = self._m, self.n, self.p
+        m, n, p = self.m, self.n, self.p
         Z, Vdot = self.error_variables(nu, phi, s, sdot)
         WZ = _mv(self._WZ, Z)
         a = WZ[:, :m] - state.eta
@@ -192,12 +191,6 @@ class Controller:
         eta_input = inputs[:, :m] - WZ[:, 2 * m + 2 : 3 * m + 2]
         zeta_input = WZ[:, 3 * m + 2 :] + inputs[:, m:]
         return ControlOutput(u, ubar, Z, Vdot, rho, eta_input, zeta_input)
-
-    def regressor(self, a, b, F1) -> np.ndarray:
-        """``ρ (n, 2, p)`` from ``a, b (n, m)`` and ``F₁ (n, 2)``."""
-        n, p = self.n, self.p
-        rho = (_mv(self._Ca, a) + _mv(self._Cb, b)).reshape(n, 2, p)
-        return rho + F1[:, :, None] * self._cF[:, None, :]
 
     # -------------------------------------------------------------- dynamics
     def derivative(

@@ -19,7 +19,6 @@ __all__ = [
     "front_point",
     "front_velocity",
     "G_matrix",
-    "G_dot",
     "M1",
     "plant_derivative",
     "plant_step",
@@ -35,12 +34,6 @@ def G_matrix(phi: np.ndarray, d_ac: np.ndarray) -> np.ndarray:
     """``G_i(φ_i) = [[cos φ, sin φ], [-d sin φ, d cos φ]]``, eq. (6). Returns ``(n, 2, 2)``."""
     c, s = np.cos(phi), np.sin(phi)
     return np.stack((np.stack((c, s), -1), np.stack((-d_ac * s, d_ac * c), -1)), -2)
-
-
-def G_dot(phi: np.ndarray, omega: np.ndarray, d_ac: np.ndarray) -> np.ndarray:
-    """Time derivative ``Ġ_i = φ̇_i ∂G_i/∂φ`` with ``φ̇_i = v_a,i``. Returns ``(n, 2, 2)``."""
-    c, s = omega * np.cos(phi), omega * np.sin(phi)
-    return np.stack((np.stack((-s, c), -1), np.stack((-d_ac * c, -d_ac * s), -1)), -2)
 
 
 def front_velocity(q: np.ndarray, nu: np.ndarray, d_ac: np.ndarray) -> np.ndarray:

@@ -64,10 +64,6 @@ def time_to_step(stamp, rate: float) -> int:
     return int(round((stamp.sec + stamp.nanosec * 1e-9) * rate))
 
 
-def stamp_seconds(stamp) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
 # ------------------------------------------------------------------------- odom
 def odom_to_msg(robot: str, k: int, rate: float, q, nu, out: Odometry | None = None) -> Odometry:
     """Odometry of ``robot`` at step ``k``: ``q = (x_A, y_A, φ)``, ``nu = (v_f, v_a)``.
