@@ -210,6 +210,19 @@ def make_executor():
         return SingleThreadedExecutor()
 
 
+def run_node(prog: str, make_node, args=None) -> int:
+    """``main`` of a one-node executable: run ``make_node()`` until it reports finished."""
+    from rclpy.task import Future
+
+    def build():
+        node = make_node()
+        done = Future()
+        node.on_finished = lambda: done.done() or done.set_result("finished")
+        return [node], done
+
+    return run_nodes(prog, build, args)
+
+
 def run_nodes(prog: str, build, args=None) -> int:
     """Common ``main``: init, ``build() -> (nodes, done_future)``, spin, clean shutdown.
 

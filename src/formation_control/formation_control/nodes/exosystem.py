@@ -31,7 +31,7 @@ from .common import (
     QOS_DIST,
     ConfigError,
     expected_subscribers,
-    run_nodes,
+    run_node,
     topic_disturbance,
 )
 
@@ -115,15 +115,7 @@ class ExosystemNode(FormationNode):
 
 
 def main(args=None) -> int:
-    from rclpy.task import Future
-
-    def build():
-        node = ExosystemNode()
-        done = Future()
-        node.on_finished = lambda: done.done() or done.set_result("finished")
-        return [node], done
-
-    return run_nodes("formation_exosystem", build, args)
+    return run_node("formation_exosystem", ExosystemNode, args)
 
 
 if __name__ == "__main__":

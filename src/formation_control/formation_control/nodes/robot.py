@@ -103,6 +103,9 @@ class _RobotNode(FormationNode):
         for key, val in kv.items():
             self.log.setdefault(key, []).append(val)
 
+    def _rate(self) -> float:
+        return self.rate_param if self.schedule is None else self.schedule.rate
+
     def now_seconds(self) -> float:
         t = self.get_clock().now().nanoseconds * 1e-9
         if not self.get_parameter("use_sim_time").value and self.schedule is not None:
@@ -161,39 +164,27 @@ class PlantNode(_RobotNode):
 
     # ------------------------------------------------------------------ inputs
     def _on_control(self, msg: bytes) -> None:
-        got = cv.wrench_from_cdr(
-            msg, self.rate_param if self.schedule is None else self.schedule.rate
-        )
-        if got is None:
-            self.drop(topic_control(self.robot_id))
-            return
-        k, u = got
-        if self.mode == "realtime":
-            self.u_latest = u[None]
-            return
-        if k >= max(self.k, 0):
-            self.u_buf[k] = u[None]
-            self._try_step()
+        self._on_wrench(msg, topic_control(self.robot_id), self.u_buf, "u_latest")
 
     def _on_disturbance(self, msg: bytes) -> None:
-        got = cv.wrench_from_cdr(
-            msg, self.rate_param if self.schedule is None else self.schedule.rate
-        )
+        self._on_wrench(msg, topic_disturbance(self.robot_id), self.d_buf, "d_latest")
+
+    def _on_wrench(self, msg: bytes, topic: str, buf: dict, latest: str) -> None:
+        """A control or disturbance sample: buffer it by step (lockstep) or keep the latest."""
+        got = cv.wrench_from_cdr(msg, self._rate())
         if got is None:
-            self.drop(topic_disturbance(self.robot_id))
+            self.drop(topic)
             return
-        k, d = got
+        k, f = got
         if self.mode == "realtime":
-            self.d_latest = d[None]
+            setattr(self, latest, f[None])
             return
         if k >= max(self.k, 0):
-            self.d_buf[k] = d[None]
+            buf[k] = f[None]
             self._try_step()
 
     def _on_neighbour(self, j: int, msg: bytes) -> None:
-        got = cv.odom_from_cdr(
-            msg, self.rate_param if self.schedule is None else self.schedule.rate
-        )
+        got = cv.odom_from_cdr(msg, self._rate())
         if got is None:
             self.drop(topic_odom(self.names[j]))
             return
@@ -372,9 +363,6 @@ class ControllerNode(_RobotNode):
         self._timer = None
         self.frame = f"{name}/base_link"
         self._u_codec = cv.WrenchCodec(self.frame)
-
-    def _rate(self) -> float:
-        return self.rate_param if self.schedule is None else self.schedule.rate
 
     def _on_odom(self, msg: bytes) -> None:
         got = cv.odom_from_cdr(msg, self._rate())

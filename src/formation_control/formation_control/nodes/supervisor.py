@@ -41,7 +41,7 @@ from .common import (
     ConfigError,
     Schedule,
     expected_subscribers,
-    run_nodes,
+    run_node,
     topic_estimates,
 )
 
@@ -177,15 +177,7 @@ class SupervisorNode(FormationNode):
 
 
 def main(args=None) -> int:
-    from rclpy.task import Future
-
-    def build():
-        node = SupervisorNode()
-        done = Future()
-        node.on_finished = lambda: done.done() or done.set_result("finished")
-        return [node], done
-
-    return run_nodes("formation_supervisor", build, args)
+    return run_node("formation_supervisor", SupervisorNode, args)
 
 
 if __name__ == "__main__":

@@ -121,19 +121,19 @@ def contract_topic(topic: str) -> tuple[str, Qos] | None:
     return None
 
 
-def scenario_topics(robot_names: Iterable[str], n_edges: int) -> list[str]:
-    """Every topic a run of this scenario publishes (what the recorder records)."""
+def _run_topics(robot_names: Iterable[str], n_edges: int) -> list[str]:
+    """Per robot odom, control, disturbance, estimates; every edge 1..M; the phase."""
     topics: list[str] = []
     for name in robot_names:
-        topics += [
-            f"/{name}/odom",
-            f"/{name}/control",
-            f"/{name}/disturbance",
-            f"/{name}/estimates",
-        ]
+        topics += [f"/{name}/{t}" for t in ("odom", "control", "disturbance", "estimates")]
     topics += [f"/formation/edge_{l}" for l in range(1, int(n_edges) + 1)]
-    topics += ["/formation/phase", "/formation/schedule", "/clock"]
+    topics.append("/formation/phase")
     return topics
+
+
+def scenario_topics(robot_names: Iterable[str], n_edges: int) -> list[str]:
+    """Every topic a run of this scenario publishes (what the recorder records)."""
+    return _run_topics(robot_names, n_edges) + ["/formation/schedule", "/clock"]
 
 
 def required_topics(robot_names: Iterable[str], n_edges: int) -> list[str]:
@@ -142,17 +142,7 @@ def required_topics(robot_names: Iterable[str], n_edges: int) -> list[str]:
     Per robot: odom, control, disturbance, estimates; every edge 1..M; the phase.
     ``/formation/schedule`` and ``/clock`` are optional.
     """
-    topics: list[str] = []
-    for name in robot_names:
-        topics += [
-            f"/{name}/odom",
-            f"/{name}/control",
-            f"/{name}/disturbance",
-            f"/{name}/estimates",
-        ]
-    topics += [f"/formation/edge_{l}" for l in range(1, int(n_edges) + 1)]
-    topics.append("/formation/phase")
-    return topics
+    return _run_topics(robot_names, n_edges)
 
 
 # --------------------------------------------------------------------------- reading

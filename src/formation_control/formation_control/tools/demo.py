@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import signal
 import struct
@@ -37,6 +36,8 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from .sim import positive_float
 
 __all__ = ["main", "DemoError", "parse_args", "default_scenario", "executable"]
 
@@ -85,16 +86,6 @@ def default_scenario() -> Path:
     return Path("config") / "paper_scenario.yaml"
 
 
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive finite number")
-    return v
-
-
 def parse_args(argv=None) -> argparse.Namespace:
     p = _Parser(prog="formation_demo", description=__doc__.split("\n\n")[0])
     p.add_argument(
@@ -102,14 +93,14 @@ def parse_args(argv=None) -> argparse.Namespace:
     )
     p.add_argument("--mode", default="lockstep", help="lockstep (deterministic) or realtime")
     p.add_argument(
-        "--rate", type=_positive_float, default=None, help="control rate [Hz] (default: scenario's)"
+        "--rate", type=positive_float, default=None, help="control rate [Hz] (default: scenario's)"
     )
     p.add_argument(
         "--out", type=Path, default=None, help="output directory (default: runs/<timestamp>/)"
     )
     p.add_argument(
         "--duration",
-        type=_positive_float,
+        type=positive_float,
         default=None,
         help="simulated seconds (default: scenario's)",
     )

@@ -20,7 +20,8 @@ from ..core.scenario import ScenarioError, load_scenario
 from ..core.simulation import _Progress, simulate
 
 
-def _positive_float(text: str) -> float:
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
     try:
         x = float(text)
     except ValueError:
@@ -45,9 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
         "the ROS nodes run (default: continuous)",
     )
     ap.add_argument(
-        "--rate", type=_positive_float, default=None, help="control rate in Hz (sampled)"
+        "--rate", type=positive_float, default=None, help="control rate in Hz (sampled)"
     )
-    ap.add_argument("--duration", type=_positive_float, default=None, help="seconds to simulate")
+    ap.add_argument("--duration", type=positive_float, default=None, help="seconds to simulate")
     ap.add_argument(
         "--no-adaptation",
         action="store_true",
