@@ -104,8 +104,8 @@ def _wrap(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
-def assert_csv_close(got: Path, ref: Path, tol: float = 1e-9, xi_tol: float | None = None) -> None:
-    """Every column within ``tol`` (relative to max(1, |ref|)); the estimates within ``xi_tol``."""
+def assert_csv_close(got: Path, ref: Path, tol: float = 1e-9) -> None:
+    """Every column within ``tol`` (relative to max(1, |ref|))."""
     gh, grows = _read_csv(got)
     rh, rrows = _read_csv(ref)
     assert gh == rh, f"columns differ: {sorted(set(gh) ^ set(rh))}"
@@ -125,8 +125,6 @@ def assert_csv_close(got: Path, ref: Path, tol: float = 1e-9, xi_tol: float | No
             diff = _wrap(diff)
         err = np.abs(diff) / np.maximum(1.0, np.abs(ra))
         err = np.where(np.isnan(ga) & np.isnan(ra), 0.0, err)
-        if xi_tol is not None and "_xi_hat" in name:
-            err = err * (tol / xi_tol)  # reported in units of tol
         k = int(np.nanargmax(err)) if err.size else 0
         if err.size and err[k] > worst[0]:
             worst = (float(err[k]), name, k)
