@@ -62,8 +62,10 @@ def main() -> int:
     import rclpy
 
     from formation_control.core.simulation import simulate_sampled
+    from formation_control.nodes.common import use_fastdds_profile
     from formation_control.nodes.inprocess import destroy, run_inprocess
 
+    use_fastdds_profile()  # as every formation executable does
     rclpy.init()
     try:
         sc, nodes, wall, ok = run_inprocess(a.scenario, a.duration, a.rate, timeout=3600)

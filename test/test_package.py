@@ -97,6 +97,11 @@ def test_build_installs_executables_and_index(install):
     assert (prefix / "share" / PKG / "launch" / "formation.launch.py").is_file()
     for yaml_file in (REPO / "config").glob("*.yaml"):
         assert (prefix / "share" / PKG / "config" / yaml_file.name).is_file(), yaml_file.name
+    # the Fast DDS profile every executable loads travels with the Python package
+    profiles = list(
+        prefix.glob("lib/python3*/site-packages/formation_control/nodes/fastdds_profile.xml")
+    )
+    assert len(profiles) == 1, list(prefix.glob("lib/python3*/site-packages/formation_control/*"))
     for name in EXECUTABLES:
         exe = prefix / "lib" / PKG / name
         assert exe.is_file(), name

@@ -41,8 +41,10 @@ def ros_env():
 def run(ros_env):
     import rclpy
 
+    from formation_control.nodes.common import use_fastdds_profile
     from formation_control.nodes.inprocess import destroy, run_inprocess
 
+    use_fastdds_profile()  # as every formation executable does
     rclpy.init()
     sc, nodes, wall, ok = run_inprocess(
         str(SCENARIO), duration=DURATION, timeout=max(120.0, 10 * DURATION)

@@ -8,9 +8,12 @@ before the supervisor declares the graph complete.
 
 from __future__ import annotations
 
+import gc
 import json
+import os
 import sys
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -33,6 +36,8 @@ __all__ = [
     "expected_subscribers",
     "make_executor",
     "run_nodes",
+    "use_fastdds_profile",
+    "FASTDDS_PROFILE",
 ]
 
 MODES = ("lockstep", "realtime")
@@ -197,6 +202,41 @@ def resolve_rate(rate: float, sc: Scenario) -> float:
     return rate or float(sc.rate)
 
 
+# ------------------------------------------------------------- process set-up
+FASTDDS_PROFILE = Path(__file__).with_name("fastdds_profile.xml")
+_PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
+def use_fastdds_profile(env=None) -> str | None:
+    """Point Fast DDS at the package's writer-timing profile unless the user chose one.
+
+    Must run before ``rclpy.init`` (Fast DDS reads the variable when it starts).
+    A user's ``FASTRTPS_DEFAULT_PROFILES_FILE`` (even empty) is left alone.
+    Returns the profile in force, if any.  See ``fastdds_profile.xml``.
+    """
+    env = os.environ if env is None else env
+    for var in _PROFILE_VARS:
+        if var in env:
+            return env[var] or None
+    if not FASTDDS_PROFILE.is_file():
+        return None
+    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(FASTDDS_PROFILE)
+    return str(FASTDDS_PROFILE)
+
+
+def settle_heap() -> None:
+    """After start-up: move every object alive now out of the cyclic GC's reach.
+
+    The per-step code allocates many small arrays; with the default thresholds
+    the collector ran every few steps over the ~10^5 objects of rclpy, numpy and
+    scipy (measured: 11 % of a robot process's CPU in ``gc_collect_main``).
+    Freezing them and collecting the young generation less often removes that.
+    """
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(20000, 20, 20)
+
+
 # -------------------------------------------------------------------- executor
 def make_executor():
     """rclpy's EventsExecutor if available, else a SingleThreadedExecutor."""
@@ -234,6 +274,7 @@ def run_nodes(prog: str, build, args=None) -> int:
     from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
+    use_fastdds_profile()
     # rclpy's own SIGINT/SIGTERM handlers (C level): they shut the context down, which
     # wakes the executor even inside C++ spin (a Python-level handler would not run there).
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
@@ -245,6 +286,7 @@ def run_nodes(prog: str, build, args=None) -> int:
             print(f"{prog}: error: {exc}", file=sys.stderr)
             return 2
 
+        settle_heap()
         executor = make_executor()
         for n in nodes:
             executor.add_node(n)

@@ -455,6 +455,9 @@ def main(args: list[str] | None = None) -> int:
     """Entry point of ``formation_recorder``; returns (and exits with) the status."""
     from rclpy.signals import SignalHandlerOptions
 
+    from .common import settle_heap, use_fastdds_profile
+
+    use_fastdds_profile()
     # Our own SIGINT/SIGTERM handlers: they only resolve the 'done' future, so spin
     # returns normally and the bag is closed in the finally below.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -467,6 +470,7 @@ def main(args: list[str] | None = None) -> int:
         except (RecorderError, OSError) as exc:
             print(f"formation_recorder: error: {exc}", file=sys.stderr)
             return 2
+        settle_heap()
         executor.add_node(node)
 
         def on_signal(signum, _frame):  # noqa: ANN001
