@@ -445,8 +445,8 @@ def test_bad_scenario_content(tmp_path):
 @needs_nodes
 def test_realtime_formation_converges(tmp_path):
     out = tmp_path / "run"
-    # 200 Hz: seven Python processes on two cores cannot hold 1 kHz in real time
-    proc = run_demo("--mode", "realtime", "--rate", 200, "--duration", 8, "--out", out)
+    # the scenario's default rate (1 kHz), seven processes, the recorder included
+    proc = run_demo("--mode", "realtime", "--duration", 8, "--out", out)
     assert proc.returncode == 0, _fail_msg(proc, out)
     from formation_control.core.scenario import load_scenario
     from formation_control.core.simulation import fleet_norms
@@ -455,5 +455,6 @@ def test_realtime_formation_converges(tmp_path):
     sc = load_scenario(SCENARIO)
     res = analyze(out / "bag", tmp_path / "again", sc)
     e = fleet_norms(sc, res.q, res.nu, res.u, res.d)["formation_error"]
+    assert res.rate == 1000.0
     assert res.t[-1] > 7.0, res.t[-1]
-    assert math.isfinite(e[-1]) and e[-1] < 0.01 * e[0], (e[0], e[-1])
+    assert math.isfinite(e[-1]) and e[-1] < 1e-3 * e[0], (e[0], e[-1])

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
+
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -72,6 +75,7 @@ class FormationNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._barrier_pubs: list[tuple] = []
         self._barrier_timer = None
+        self._warned: dict[str, float] = {}
         self.create_subscription(String, TOPIC_SCHEDULE, self._on_schedule, QOS_LATCHED)
         self.create_subscription(String, TOPIC_PHASE, self._on_phase, QOS_LATCHED)
 
@@ -129,11 +133,21 @@ class FormationNode(Node):
         pass
 
     # ------------------------------------------------------------------- drops
+    def warn_throttled(self, key: str, message: Callable[[], str], period: float = 2.0) -> None:
+        """A warning at most every ``period`` s per ``key``; ``message`` is built only then.
+
+        rclpy's ``throttle_duration_sec`` inspects the caller's frame on every call,
+        even a suppressed one (≈ 0.3 ms); at 1 kHz that starved the real-time robots.
+        """
+        now = time.monotonic()
+        if now - self._warned.get(key, -1e18) >= period:
+            self._warned[key] = now
+            self.get_logger().warning(message())
+
     def drop(self, topic: str, why: str = "non-finite value") -> None:
         self.dropped += 1
-        self.get_logger().warning(
-            f"dropped a message on {topic}: {why} ({self.dropped} dropped so far)",
-            throttle_duration_sec=2.0,
+        self.warn_throttled(
+            "drop", lambda: f"dropped a message on {topic}: {why} ({self.dropped} dropped so far)"
         )
 
     def report(self) -> None:

@@ -462,10 +462,12 @@ class ControllerNode(_RobotNode):
             if age > self.stale_age and self._stale_seen.get(l) != x[2]:
                 self._stale_seen[l] = x[2]  # count each stale measurement once
                 self.stale += 1
-                self.get_logger().warning(
-                    f"edge {topic_edge(l)} is stale ({age * 1e3:.1f} ms old; "
-                    f"{self.stale} stale so far)",
-                    throttle_duration_sec=2.0,
+                self.warn_throttled(
+                    "stale",
+                    lambda l=l, age=age: (
+                        f"edge {topic_edge(l)} is stale ({age * 1e3:.1f} ms old; "
+                        f"{self.stale} stale so far)"
+                    ),
                 )
         q, nu, _ = od
         self._compute(

@@ -1,0 +1,167 @@
+"""What every formation process sets up before it runs: Fast DDS profile, throttled warnings.
+
+The profile test is behavioural: a paced reliable publisher in a fresh process,
+with and without the profile, and the wake-ups of its Fast DDS event thread
+per message (read from /proc).  With Fast DDS's defaults each write re-arms two
+timers (≈ 2.5 wake-ups per message); with the profile the timers stay armed.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+from formation_control.nodes.base import FormationNode  # noqa: E402
+from formation_control.nodes.common import FASTDDS_PROFILE, use_fastdds_profile  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "src" / "formation_control"
+
+
+def test_profile_is_set_unless_the_user_chose_one():
+    env: dict[str, str] = {}
+    assert use_fastdds_profile(env) == str(FASTDDS_PROFILE)
+    assert env == {"FASTRTPS_DEFAULT_PROFILES_FILE": str(FASTDDS_PROFILE)}
+    mine = {"FASTRTPS_DEFAULT_PROFILES_FILE": "/etc/my_profile.xml"}
+    assert use_fastdds_profile(mine) == "/etc/my_profile.xml"
+    assert mine == {"FASTRTPS_DEFAULT_PROFILES_FILE": "/etc/my_profile.xml"}
+    off = {"FASTDDS_DEFAULT_PROFILES_FILE": ""}  # set but empty: no profile at all
+    assert use_fastdds_profile(off) is None and off == {"FASTDDS_DEFAULT_PROFILES_FILE": ""}
+
+
+def test_profile_changes_only_writer_timing():
+    ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    root = ET.parse(FASTDDS_PROFILE).getroot()
+    writers = root.findall("p:data_writer", ns)
+    assert len(writers) == 1 and writers[0].get("is_default_profile") == "true"
+    assert [c.tag.split("}")[1] for c in writers[0]] == ["times"]  # no QoS from XML
+    times = {c.tag.split("}")[1]: c for c in writers[0].find("p:times", ns)}
+    ns_of = {k: int(v.find("p:sec", ns).text) * 10**9 + int(v.find("p:nanosec", ns).text)
+             for k, v in times.items()}  # fmt: skip
+    assert ns_of == {"heartbeatPeriod": 100_000_000, "nackSupressionDuration": 50_000_000}
+    assert root.findall("p:data_reader", ns) == [] and root.findall("p:participant", ns) == []
+
+
+_PUBLISHER = textwrap.dedent(
+    """
+    import glob, os, sys, time
+    from formation_control.nodes.common import use_fastdds_profile
+    if sys.argv[1] == "profile":
+        use_fastdds_profile()
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import serialize_message
+
+    def event_thread_switches():
+        total = 0
+        for task in glob.glob(f"/proc/{os.getpid()}/task/*"):
+            if open(task + "/comm").read().startswith("dds.ev"):
+                for line in open(task + "/status"):
+                    if "ctxt_switches" in line:
+                        total += int(line.split()[1])
+        return total
+
+    rclpy.init()
+    node = rclpy.create_node("profile_probe_pub")
+    qos = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+                     reliability=ReliabilityPolicy.RELIABLE)
+    pub = node.create_publisher(Odometry, "/profile_probe", qos)
+    deadline = time.monotonic() + 20
+    while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.5)
+    data, n = serialize_message(Odometry()), 400
+    before = event_thread_switches()
+    for _ in range(n):
+        pub.publish(data)
+        time.sleep(0.001)  # paced like a 1 kHz lockstep publisher
+    print((event_thread_switches() - before) / n)
+    """
+)
+_SUBSCRIBER = textwrap.dedent(
+    """
+    import time
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    rclpy.init()
+    node = rclpy.create_node("profile_probe_sub")
+    qos = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+                     reliability=ReliabilityPolicy.RELIABLE)
+    node.create_subscription(Odometry, "/profile_probe", lambda m: None, qos, raw=True)
+    end = time.monotonic() + 30
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.1)
+    """
+)
+
+
+def _event_wakeups_per_message(variant: str, domain: int) -> float:
+    env = {k: v for k, v in os.environ.items() if "PROFILES_FILE" not in k}
+    env.update(
+        ROS_DOMAIN_ID=str(domain),
+        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+        PYTHONPATH=os.pathsep.join([str(PKG), env.get("PYTHONPATH", "")]),
+    )
+    sub = subprocess.Popen([sys.executable, "-c", _SUBSCRIBER], env=env)
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", _PUBLISHER, variant],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    finally:
+        sub.kill()
+        sub.wait()
+    assert out.returncode == 0, out.stderr
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
+def test_profile_is_loaded_and_keeps_the_event_thread_asleep():
+    domain = 200 + os.getpid() % 30
+    default = _event_wakeups_per_message("default", domain)
+    profiled = _event_wakeups_per_message("profile", domain)
+    assert default > 1.0, default  # two timers re-armed per write
+    assert profiled < 0.3, profiled
+
+
+class _Probe:
+    """Just what :meth:`FormationNode.warn_throttled` needs."""
+
+    def __init__(self):
+        self._warned: dict[str, float] = {}
+        self.lines: list[str] = []
+
+    def get_logger(self):
+        return self
+
+    def warning(self, text: str) -> None:
+        self.lines.append(text)
+
+
+def test_throttled_warning_builds_the_message_only_when_it_logs():
+    probe, built = _Probe(), []
+
+    def message(i):
+        built.append(i)
+        return f"stale #{i}"
+
+    for i in range(1000):
+        FormationNode.warn_throttled(probe, "stale", lambda i=i: message(i), period=3600.0)
+        FormationNode.warn_throttled(probe, "drop", lambda i=i: f"drop #{i}", period=3600.0)
+    assert probe.lines == ["stale #0", "drop #0"]
+    assert built == [0]
+    FormationNode.warn_throttled(probe, "stale", lambda: "again", period=0.0)
+    assert probe.lines[-1] == "again"
