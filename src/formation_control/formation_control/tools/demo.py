@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import signal
 import struct
 import subprocess
@@ -239,13 +240,29 @@ def _pdeathsig():
         pass
 
 
+def _batch_child():
+    """Child side (preexec) of a lockstep run: :func:`_pdeathsig` and ``SCHED_BATCH``.
+
+    Lockstep processes only wait for each other's data, never for the wall clock;
+    as batch tasks (inherited by Fast DDS's threads) a wake-up does not preempt the
+    process that is computing (measured: ≈ 10-15 % higher real-time factor on two
+    cores, docs/design.md).  Real-time runs keep the default policy.
+    """
+    _pdeathsig()
+    try:
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+
+
 class ProcessGroup:
     """The children, all in one process group (the first child's pid)."""
 
-    def __init__(self, log_dir: Path):
+    def __init__(self, log_dir: Path, batch: bool = False):
         self.log_dir = log_dir
         self.children: list[Child] = []
         self.pgid: int | None = None
+        self.batch = batch  # start the children as SCHED_BATCH tasks (lockstep)
 
     def start(self, child: Child, env: dict) -> None:
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -261,7 +278,7 @@ class ProcessGroup:
             stderr=err,
             env=env,
             process_group=0 if self.pgid is None else self.pgid,
-            preexec_fn=_pdeathsig,
+            preexec_fn=_batch_child if self.batch else _pdeathsig,
             close_fds=True,
         )
         if self.pgid is None:
@@ -521,7 +538,7 @@ def run(args, scenario) -> int:
     env.setdefault("PYTHONUNBUFFERED", "1")
     env.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")  # child logs reach the files at once
     args.out.mkdir(parents=True, exist_ok=True)
-    group = ProcessGroup(args.out / "logs")
+    group = ProcessGroup(args.out / "logs", batch=args.mode == "lockstep")
     sigs = _Signals()
     sigs.install()
     listener = None
@@ -640,6 +657,11 @@ def run(args, scenario) -> int:
         f"[demo] run finished: {sim_t:g} s simulated in {wall:.2f} s wall "
         f"(RTF {sim_t / wall:.3f}, {sim_t * args.rate / wall:.0f} steps/s; "
         f"startup {startup:.1f} s before the first /clock)"
+    )
+    cpu = resource.getrusage(resource.RUSAGE_CHILDREN)
+    _say(
+        f"[demo] CPU of the children: {cpu.ru_utime + cpu.ru_stime:.1f} s "
+        f"(user {cpu.ru_utime:.1f} s, system {cpu.ru_stime:.1f} s, start-up included)"
     )
     if args.no_record:
         _say("[demo] --no-record: no bag, no analysis")
