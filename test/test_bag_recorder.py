@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -95,7 +96,15 @@ def _string(ts, text):
 
 
 def _write_run(
-    ts, path: Path, robots=("robot_1", "robot_2"), n_edges=1, k=50, skip=(), seed=0, storage="mcap"
+    ts,
+    path: Path,
+    robots=("robot_1", "robot_2"),
+    n_edges=1,
+    k=50,
+    skip=(),
+    seed=0,
+    storage="mcap",
+    schedule='{"duration": 1.0}',
 ):
     """A synthetic run written with BagRecorder; returns the expected arrays."""
     from formation_control.nodes.recorder import BagRecorder
@@ -137,7 +146,7 @@ def _write_run(
     expected["t"] = t
     bag.write("/formation/phase", 1, _string(ts, "nominal"))
     bag.write("/formation/phase", int(t[-1] * 1e9) + 5, _string(ts, "finished"))
-    bag.write("/formation/schedule", 1, _string(ts, '{"duration": 1.0}'))
+    bag.write("/formation/schedule", 1, _string(ts, schedule))
     bag.close()
     return expected
 
@@ -171,6 +180,26 @@ def test_bag_recorder_roundtrip_bitwise(ts, tmp_path, storage):
     assert run["schedule"][0][1] == '{"duration": 1.0}'
     assert run["counts"]["/robot_1/odom"] == 60 and run["counts"]["/robot_2/estimates"] == 12
     assert run["counts"]["/clock"] == 0
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_read_run_log_steps_only(ts, tmp_path, mode):
+    """Lockstep bags: only the logged steps are deserialized; real-time bags: everything."""
+    bag = tmp_path / "run"
+    sched = json.dumps({"mode": mode, "rate": 100.0, "log_every": 5, "duration": 0.6})
+    exp = _write_run(ts, bag, k=60, schedule=sched)  # t = 100 + 0.01 i: step 10000 + i
+    full, thin = read_run(bag), read_run(bag, log_steps_only=True)
+    keep = slice(None) if mode == "realtime" else slice(0, None, 5)
+    for name in ("robot_1", "robot_2"):
+        r, e = thin["robot"][name], exp[name]
+        assert np.array_equal(r["t_odom"], full["robot"][name]["t_odom"][keep])
+        assert np.array_equal(r["q"][:, :2], e["q"][keep, :2])
+        for key in ("nu", "u", "d"):
+            assert np.array_equal(r[key], e[key][keep]), key
+        assert np.array_equal(r["xi_hat"], e["xi"])  # not a per-step topic
+    assert np.array_equal(thin["edges"][0]["z"], exp["z"][0][keep])
+    assert thin["counts"] == full["counts"] and thin["counts"]["/robot_1/odom"] == 60
+    assert thin["robot"]["robot_1"]["q"].shape[0] == (12 if mode == "lockstep" else 60)
 
 
 def test_bag_metadata_is_jazzy_v9_with_qos(ts, tmp_path):

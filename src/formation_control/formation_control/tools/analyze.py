@@ -168,7 +168,7 @@ def analyze(bag: str | Path, out_dir: str | Path, scenario: Scenario | None = No
     """Read ``bag``, rebuild the run's norms and write the outputs into ``out_dir``."""
     names = [r.name for r in scenario.robots] if scenario is not None else None
     m_edges = scenario.graph.n_edges if scenario is not None else None
-    run = read_run(bag, robot_names=names, n_edges=m_edges)
+    run = read_run(bag, robot_names=names, n_edges=m_edges, log_steps_only=True)
     if scenario is None:
         scenario = scenario_from_run(run)
         missing = [r.name for r in scenario.robots if r.name not in run["robot"]]

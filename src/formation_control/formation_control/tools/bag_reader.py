@@ -24,14 +24,22 @@ the QoS its publisher offers.
       "schedule": [(t_s, json_str), ...],
     }
 
+With ``log_steps_only=True`` and a lockstep bag (its ``/formation/schedule``
+says so) the per-step topics keep only the logged steps (``k % log_every ==
+0``), judged from the CDR stamp before a message is deserialized: the analysis
+needs no more, and a 40 s 1 kHz bag reads several times faster.  ``counts``
+still counts every message.
+
 Errors (missing path, corrupt/truncated bag, missing required topic) raise
 :class:`BagError` with a one-line message.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import re
+import struct
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -181,19 +189,49 @@ def _one_line(exc: BaseException) -> str:
     return text[0] if text else type(exc).__name__
 
 
+_STAMP = {1: struct.Struct("<iI"), 0: struct.Struct(">iI")}  # CDR_LE / CDR_BE
+
+
+def _stamp_step(raw, rate: float) -> int | None:
+    """Step ``k`` of a serialized stamped message (Header first) without deserializing it."""
+    if len(raw) < 12:
+        return None
+    sec, nsec = _STAMP[raw[1] & 1].unpack_from(raw, 4)
+    return int(round((sec + nsec * 1e-9) * rate))
+
+
+def _lockstep_log_grid(reader, topics: dict) -> tuple[float, int] | None:
+    """``(rate, log_every)`` of a lockstep bag from its schedule, else ``None``."""
+    conn = topics.get("/formation/schedule")
+    if conn is None:
+        return None
+    from rosbags.typesys import Stores, get_typestore
+
+    deser = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr
+    try:
+        texts = [deser(raw, conn.msgtype).data for _, _, raw in reader.messages([conn])]
+        sched = json.loads(texts[-1]) if texts else {}
+        if sched.get("mode", "lockstep") != "lockstep":
+            return None
+        return float(sched["rate"]), int(sched["log_every"])
+    except Exception:  # noqa: BLE001 - no usable schedule: read every message
+        return None
+
+
 def read_run(
     bag_path: str | Path,
     *,
     robot_names: Sequence[str] | None = None,
     n_edges: int | None = None,
     required: Iterable[str] | None = None,
+    log_steps_only: bool = False,
 ) -> dict:
     """Read a recorded run; see the module docstring for the result layout.
 
     ``robot_names``/``n_edges`` default to what the bag contains (robots from any
     ``/robot_*/{odom,control,disturbance,estimates}`` topic, edges 1..max found).
     ``required`` defaults to :func:`required_topics` of those; pass ``()`` to
-    read whatever is there.
+    read whatever is there.  ``log_steps_only``: see the module docstring.
     """
     from rosbags.typesys import Stores, get_typestore
 
@@ -227,8 +265,18 @@ def read_run(
         # Collect per topic (bag order is log-time order).
         rows: dict[str, list] = {t: [] for t in topics}
         deser = typestore.deserialize_cdr
+        grid = _lockstep_log_grid(reader, topics) if log_steps_only else None
+        stepped = {
+            t
+            for t in topics
+            if _EDGE_TOPIC.match(t) or re.match(r"^/[^/]+/(odom|control|disturbance)$", t)
+        }
         try:
             for conn, timestamp, raw in reader.messages():
+                if grid is not None and conn.topic in stepped:
+                    k = _stamp_step(raw, grid[0])
+                    if k is not None and k % grid[1]:
+                        continue
                 rows[conn.topic].append((timestamp, deser(raw, conn.msgtype)))
         except BagError:
             raise
