@@ -32,6 +32,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 FINISHED = re.compile(r"run finished: ([0-9.]+) s simulated in ([0-9.]+) s wall")
+CPU = re.compile(r"CPU of the children: ([0-9.]+) s")
 
 
 def _demo() -> list[str]:
@@ -79,6 +80,8 @@ def run_variant(
     sim, wall = float(m.group(1)), float(m.group(2))
     rate = args.rate or _scenario_rate(args.scenario)
     steps = sim * rate
+    cpu_m = CPU.search(proc.stdout)
+    cpu = float(cpu_m.group(1)) if cpu_m else float("nan")
     row = {
         "label": label,
         "sim": sim,
@@ -86,10 +89,12 @@ def run_variant(
         "total": total,
         "rtf": sim / wall,
         "steps_s": steps / wall,
+        "cpu": cpu,
     }
     print(
         f"{label:<22s} sim {sim:7.2f} s  wall {wall:8.2f} s  RTF {sim / wall:6.3f}  "
-        f"{steps / wall:8.1f} steps/s  (incl. startup+analysis {total:.1f} s)"
+        f"{steps / wall:8.1f} steps/s  CPU {cpu:6.1f} s = {1e3 * cpu / steps:5.2f} ms/step "
+        f"(start-up included; total incl. start-up+analysis {total:.1f} s)"
     )
     return row
 
