@@ -78,6 +78,9 @@ ROBOT_PARAMS = {
 }
 
 
+CATCH_UP_S = 0.25  # realtime: a tick integrates at most this much elapsed time [s]
+
+
 class _RobotNode(FormationNode):
     def __init__(self, name: str, robot_id: str, scenario: Scenario | None = None, **kwargs):
         kwargs.setdefault("parameter_overrides", [])
@@ -105,6 +108,11 @@ class _RobotNode(FormationNode):
 
     def _rate(self) -> float:
         return self.rate_param if self.schedule is None else self.schedule.rate
+
+    @property
+    def max_catch_up(self) -> int:
+        """Steps one real-time tick may integrate (``CATCH_UP_S`` of elapsed time)."""
+        return max(1, int(round(CATCH_UP_S * self._rate())))
 
     def now_seconds(self) -> float:
         t = self.get_clock().now().nanoseconds * 1e-9
@@ -272,7 +280,9 @@ class PlantNode(_RobotNode):
         if self.k >= sch.n_steps or self.d_latest is None:
             return
         k_now = min(int(round(self.now_seconds() * sch.rate)), sch.n_steps)
-        n = max(0, min(k_now - self.k, 50))  # catch up (at most 50 steps per tick)
+        # catch up every elapsed step (at most CATCH_UP_S of them per tick): the plant's
+        # time follows the wall clock even when this process got no CPU for a while
+        n = max(0, min(k_now - self.k, self.max_catch_up))
         if not n:
             return
         if self.mailbox is not None:
@@ -456,7 +466,7 @@ class ControllerNode(_RobotNode):
                 return
         else:
             k = min(int(round(now * sch.rate)), sch.n_steps)
-        elapsed = max(1, min(k + 1 - self.k, 50)) if self.k > 0 else 1
+        elapsed = max(1, min(k + 1 - self.k, self.max_catch_up)) if self.k > 0 else 1
         for l, x in zip(self.edges, e):
             age = now - x[2] / sch.rate
             if age > self.stale_age and self._stale_seen.get(l) != x[2]:
