@@ -289,9 +289,11 @@ class PlantNode(_RobotNode):
             # sense -> compute -> actuate at every elapsed step, with the robot's own
             # state always fresh and the neighbours' latest (held) data, as on a robot
             # whose inner loop outruns its network; DDS carries the tick's last state
-            for _ in range(n):
+            # (u goes out once per tick too: a burst of n reliable writes to a lagging
+            # recorder would block this process on its full writer history)
+            for j in range(n):
                 self._rt_sense(publish=False)
-                self.peer._rt_tick()
+                self.peer._rt_tick(publish=j == n - 1)
                 self._rt_advance()
             self._rt_sense(publish=True)
             return
@@ -410,13 +412,25 @@ class ControllerNode(_RobotNode):
         else:
             self._try_compute()
 
-    def _compute(self, k: int, q, nu, zs, zds, adaptation: bool, last: bool, elapsed: int = 1):
+    def _compute(
+        self,
+        k: int,
+        q,
+        nu,
+        zs,
+        zds,
+        adaptation: bool,
+        last: bool,
+        elapsed: int = 1,
+        publish: bool = True,
+    ):
         sch = self.schedule
         s = incidence_sum(self.signs, zs, self.z_star)
         sd = incidence_sum(self.signs, zds)
         out = self.ctrl.output(self.state, nu[None], q[None, 2], s[None], sd[None])
         data = self._u_codec.encode(k, sch.rate, out.u[0])
-        self.pub_u.publish(data)
+        if publish or last:
+            self.pub_u.publish(data)
         if self.mailbox is not None:
             self.mailbox.post(self.peer._on_control, data)
         xi = self.state.xi_hat[0].copy()
@@ -451,7 +465,7 @@ class ControllerNode(_RobotNode):
             )
             self.k = k + 1
 
-    def _rt_tick(self) -> None:
+    def _rt_tick(self, publish: bool = True) -> None:
         sch = self.schedule
         if self.k > sch.n_steps:
             return
@@ -489,6 +503,7 @@ class ControllerNode(_RobotNode):
             adaptation=(k >= sch.k_adaptation) and sch.adaptation,
             last=(k >= sch.n_steps),
             elapsed=elapsed,
+            publish=publish,
         )
         self.k = k + 1
 
