@@ -200,14 +200,11 @@ def _stamp_step(raw, rate: float) -> int | None:
     return int(round((sec + nsec * 1e-9) * rate))
 
 
-def _lockstep_log_grid(reader, topics: dict) -> tuple[float, int] | None:
+def _lockstep_log_grid(reader, topics: dict, deser) -> tuple[float, int] | None:
     """``(rate, log_every)`` of a lockstep bag from its schedule, else ``None``."""
     conn = topics.get("/formation/schedule")
     if conn is None:
         return None
-    from rosbags.typesys import Stores, get_typestore
-
-    deser = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr
     try:
         texts = [deser(raw, conn.msgtype).data for _, _, raw in reader.messages([conn])]
         sched = json.loads(texts[-1]) if texts else {}
@@ -265,11 +262,12 @@ def read_run(
         # Collect per topic (bag order is log-time order).
         rows: dict[str, list] = {t: [] for t in topics}
         deser = typestore.deserialize_cdr
-        grid = _lockstep_log_grid(reader, topics) if log_steps_only else None
+        grid = _lockstep_log_grid(reader, topics, deser) if log_steps_only else None
         stepped = {
             t
             for t in topics
-            if _EDGE_TOPIC.match(t) or re.match(r"^/[^/]+/(odom|control|disturbance)$", t)
+            if _EDGE_TOPIC.match(t)
+            or ((m := _ROBOT_TOPIC.match(t)) is not None and m.group("kind") != "estimates")
         }
         try:
             for conn, timestamp, raw in reader.messages():
