@@ -137,7 +137,7 @@ class FormationNode(Node):
         """A warning at most every ``period`` s per ``key``; ``message`` is built only then.
 
         rclpy's ``throttle_duration_sec`` inspects the caller's frame on every call,
-        even a suppressed one (≈ 0.3 ms); at 1 kHz that starved the real-time robots.
+        even a suppressed one; at 1 kHz that took 68 % of a real-time robot's CPU.
         """
         now = time.monotonic()
         if now - self._warned.get(key, -1e18) >= period:

@@ -9,7 +9,7 @@
   a reliable reader re-arms the nack-suppression timer (0 ms) and the periodic
   heartbeat, i.e. about 2.5 wake-ups of the event thread per message
   (measured: 87 -> 51 us of CPU per paced 1 kHz publish, event-thread wake-ups
-  2.48 -> 0.02 per message).  With a 50 ms nack suppression and a 100 ms
+  2.5 -> 0.02-0.1 per message).  With a 50 ms nack suppression and a 100 ms
   heartbeat the timers stay armed across consecutive writes.  Delivery stays
   reliable: a lost sample is still repaired, after at most 100 ms + 50 ms.
 -->
