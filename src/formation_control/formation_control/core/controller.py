@@ -29,9 +29,22 @@ import scipy.linalg
 __all__ = ["Controller", "ControllerState", "ControlOutput", "error_variables", "incidence_sum"]
 
 
-def _mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Batched matrix-vector product ``(n, a, b) × (n, b) -> (n, a)``."""
-    return (A @ x[:, :, None])[:, :, 0]
+def _matvec(At: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Batched ``A x`` for ``At = Aᵀ`` ``(n, b, a)`` and ``x (n, b)``; returns ``(n, a)``.
+
+    The sum over ``b`` runs in column order, one rounded product and one rounded
+    addition at a time (a reduction over a non-innermost axis of a contiguous
+    array): ``((A₀x₀ + A₁x₁) + A₂x₂) + …``.  BLAS (``@``) may fuse and reorder
+    these operations; this order is the one :class:`~.kernel.RobotKernel` repeats
+    with Python floats, so the per-robot kernel and this batched code agree bit
+    for bit (``test/test_kernel.py``).
+    """
+    return np.add.reduce(At * x[:, :, None], axis=1)
+
+
+def _transposed(A: np.ndarray) -> np.ndarray:
+    """``(n, a, b) -> (n, b, a)`` contiguous, the operand layout of :func:`_matvec`."""
+    return np.ascontiguousarray(np.swapaxes(A, 1, 2))
 
 
 def incidence_sum(signs, values, offsets=None) -> np.ndarray:
@@ -67,11 +80,24 @@ def error_variables(nu, phi, s, sdot, M0, d_ac, lambda_z) -> tuple[np.ndarray, n
 
 
 def _error_variables(nu, phi, s, sdot, scale, n):
-    rot = np.exp(-1j * phi)
-    sc = s[:, 0] + 1j * s[:, 1]
-    Gs = (rot * sc).view(np.float64).reshape(n, 2)
-    rate = (rot * (sdot[:, 0] + 1j * sdot[:, 1] - 1j * nu[:, 1] * sc)).view(np.float64)
-    return nu + scale * Gs, -scale * rate.reshape(n, 2)
+    # e^{-iφ} s and e^{-iφ}(ṡ - i v_a s) in real arithmetic, elementwise only
+    c, sn = np.cos(phi), np.sin(phi)
+    s1, s2 = s[:, 0], s[:, 1]
+    va = nu[:, 1]
+    r1 = sdot[:, 0] + va * s2
+    r2 = sdot[:, 1] - va * s1
+    Gs = np.empty((n, 2))
+    Gs[:, 0] = c * s1 + sn * s2
+    Gs[:, 1] = c * s2 - sn * s1
+    rate = np.empty((n, 2))
+    rate[:, 0] = c * r1 + sn * r2
+    rate[:, 1] = c * r2 - sn * r1
+    return nu + scale * Gs, -(scale * rate)
+
+
+def _gradient(out: ControlOutput) -> np.ndarray:
+    """``ρᵀ Z`` ``(n, p)``: ``Z₁ ρ[0, j] + Z₂ ρ[1, j]``."""
+    return out.rho[:, 0, :] * out.Z[:, 0:1] + out.rho[:, 1, :] * out.Z[:, 1:2]
 
 
 @dataclass
@@ -94,7 +120,7 @@ class ControlOutput:
     ubar: np.ndarray
     Z: np.ndarray
     Vdot: np.ndarray
-    rho: np.ndarray
+    rho: np.ndarray  # (n, 2, p), a view of the (n, p, 2) array that is computed
     eta_input: np.ndarray  # N ū + P₀(Z)
     zeta_input: np.ndarray  # P₁(V̇, Z)
 
@@ -134,9 +160,10 @@ class Controller:
         self.NM0 = self.N * self.M0[:, None, :]
         self.HN = self.H @ self.N
         self.HNM0 = self.HN * self.M0[:, None, :]
-        # ρ = Ca·a + Cb·b + cF F₁: the a, b part as one product (n, 2p, 2m) @ (n, 2m)
-        Ca = np.asarray(Ca, float).transpose(0, 2, 1, 3).reshape(n, 2 * p, m)
-        Cb = np.asarray(Cb, float).transpose(0, 2, 1, 3).reshape(n, 2 * p, m)
+        # ρ = Ca·a + Cb·b + cF F₁: the a, b part as one product (n, 2p, 2m) @ (n, 2m);
+        # row 2j + r is ρ[r, j], so the product is ρᵀ (n, p, 2), contiguous
+        Ca = np.asarray(Ca, float).reshape(n, 2 * p, m)
+        Cb = np.asarray(Cb, float).reshape(n, 2 * p, m)
         self._cF = np.asarray(cF, float)
         # fused operators (fewer, larger products per evaluation; same math):
         # W_Z Z = (N M⁰ Z, N M¹(Z), K_Z Z, H N M⁰ Z, H N M¹(Z))
@@ -157,7 +184,13 @@ class Controller:
         self._Win = np.zeros((n, 2 * m, 4))
         self._Win[:, :m, :2] = self.N
         self._Win[:, m:, 2:] = Nm1
+        # operands of _matvec (transposed, contiguous)
+        self._WZt = _transposed(self._WZ)
+        self._Wabt = _transposed(self._Wab)
+        self._Wint = _transposed(self._Win)
+        self._Gammat = _transposed(self.Gamma)
         self._disc: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._disc_t: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
     # ------------------------------------------------------------------ state
     def initial_state(self, eta=None, zeta=None, xi_hat=None) -> ControllerState:
@@ -179,17 +212,20 @@ class Controller:
         """Evaluate (23) for the group; see the module docstring for the formulas."""
         m, n, p = self.m, self.n, self.p
         Z, Vdot = self.error_variables(nu, phi, s, sdot)
-        WZ = _mv(self._WZ, Z)
+        WZ = _matvec(self._WZt, Z)
         a = WZ[:, :m] - state.eta
         b = state.zeta + WZ[:, m : 2 * m]
-        ab = _mv(self._Wab, np.concatenate((a, b), axis=1))
-        # ρ = Cₐ a + C_b b + c_F F₁ with F₁ = -M¹(V̇)
-        rho = ab[:, : 2 * p].reshape(n, 2, p) - (Vdot * self.m1)[:, :, None] * self._cF[:, None, :]
-        ubar = -ab[:, 2 * p :] - WZ[:, 2 * m : 2 * m + 2] - _mv(rho, state.xi_hat)
+        ab = _matvec(self._Wabt, np.concatenate((a, b), axis=1))
+        # ρ = Cₐ a + C_b b + c_F F₁ with F₁ = -M¹(V̇), computed as ρᵀ (n, p, 2)
+        rho_t = (
+            ab[:, : 2 * p].reshape(n, p, 2) - self._cF[:, :, None] * (Vdot * self.m1)[:, None, :]
+        )
+        ubar = -ab[:, 2 * p :] - WZ[:, 2 * m : 2 * m + 2] - _matvec(rho_t, state.xi_hat)
         u = ubar + self.M0 * Vdot
-        inputs = _mv(self._Win, np.concatenate((ubar, Vdot), axis=1))
+        inputs = _matvec(self._Wint, np.concatenate((ubar, Vdot), axis=1))
         eta_input = inputs[:, :m] - WZ[:, 2 * m + 2 : 3 * m + 2]
         zeta_input = WZ[:, 3 * m + 2 :] + inputs[:, m:]
+        rho = np.swapaxes(rho_t, 1, 2)
         return ControlOutput(u, ubar, Z, Vdot, rho, eta_input, zeta_input)
 
     # -------------------------------------------------------------- dynamics
@@ -201,7 +237,7 @@ class Controller:
         eta_dot = Hx[:, :, 0] + out.eta_input
         zeta_dot = Hx[:, :, 1] + out.zeta_input
         if adaptation:
-            xi_dot = _mv(self.Gamma, (out.Z[:, None, :] @ out.rho)[:, 0, :])
+            xi_dot = _matvec(self._Gammat, _gradient(out))
         else:
             xi_dot = np.zeros_like(state.xi_hat)
         return ControllerState(eta_dot, zeta_dot, xi_dot)
@@ -221,6 +257,12 @@ class Controller:
             self._disc[h] = (Ad, Bd)
         return self._disc[h]
 
+    def _discretization_t(self, h: float) -> tuple[np.ndarray, np.ndarray]:
+        if h not in self._disc_t:
+            Ad, Bd = self.discretization(h)
+            self._disc_t[h] = (_transposed(Ad), _transposed(Bd))
+        return self._disc_t[h]
+
     def update(
         self, state: ControllerState, out: ControlOutput, h: float, adaptation: bool
     ) -> ControllerState:
@@ -230,12 +272,11 @@ class Controller:
         linear dynamics with the inputs held over the sample; ``ξ̂`` an explicit
         Euler step of ``ξ̂̇ = Γ ρᵀ Z`` (only while adaptation is on).
         """
-        Ad, Bd = self.discretization(h)
-        eta = _mv(Ad, state.eta) + _mv(Bd, out.eta_input)
-        zeta = _mv(Ad, state.zeta) + _mv(Bd, out.zeta_input)
+        Adt, Bdt = self._discretization_t(h)
+        eta = _matvec(Adt, state.eta) + _matvec(Bdt, out.eta_input)
+        zeta = _matvec(Adt, state.zeta) + _matvec(Bdt, out.zeta_input)
         if adaptation:
-            grad = (out.Z[:, None, :] @ out.rho)[:, 0, :]
-            xi_hat = state.xi_hat + h * _mv(self.Gamma, grad)
+            xi_hat = state.xi_hat + h * _matvec(self._Gammat, _gradient(out))
         else:
             xi_hat = state.xi_hat
         return ControllerState(eta, zeta, xi_hat)

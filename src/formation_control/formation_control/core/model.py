@@ -27,7 +27,11 @@ __all__ = [
 
 def front_point(q: np.ndarray, d_ac: np.ndarray) -> np.ndarray:
     """Front point ``r_i = (x_A, y_A) + d_AC (cos φ, sin φ)``, eq. (4). Returns ``(n, 2)``."""
-    return q[:, :2] + (d_ac * np.exp(1j * q[:, 2])).view(np.float64).reshape(-1, 2)
+    phi = q[:, 2]
+    r = np.empty((q.shape[0], 2))
+    r[:, 0] = q[:, 0] + d_ac * np.cos(phi)
+    r[:, 1] = q[:, 1] + d_ac * np.sin(phi)
+    return r
 
 
 def G_matrix(phi: np.ndarray, d_ac: np.ndarray) -> np.ndarray:
@@ -37,10 +41,19 @@ def G_matrix(phi: np.ndarray, d_ac: np.ndarray) -> np.ndarray:
 
 
 def front_velocity(q: np.ndarray, nu: np.ndarray, d_ac: np.ndarray) -> np.ndarray:
-    """``ṙ_i = G_i(φ_i)ᵀ ν_i``, eq. (7). Returns ``(n, 2)``."""
-    # ṙ = e^{iφ} (v_f + i d v_a) in complex notation
-    rd = np.exp(1j * q[:, 2]) * (nu[:, 0] + 1j * (d_ac * nu[:, 1]))
-    return rd.view(np.float64).reshape(-1, 2)
+    """``ṙ_i = G_i(φ_i)ᵀ ν_i``, eq. (7). Returns ``(n, 2)``.
+
+    ``ṙ = (v_f cos φ - d v_a sin φ, v_f sin φ + d v_a cos φ)``; every operation is
+    elementwise (the scalar kernel, :mod:`.kernel`, repeats them bit for bit).
+    """
+    phi = q[:, 2]
+    c, s = np.cos(phi), np.sin(phi)
+    vf = nu[:, 0]
+    dva = d_ac * nu[:, 1]
+    rd = np.empty((q.shape[0], 2))
+    rd[:, 0] = vf * c - dva * s
+    rd[:, 1] = vf * s + dva * c
+    return rd
 
 
 def M1(s: np.ndarray, inertia_ratio: np.ndarray) -> np.ndarray:

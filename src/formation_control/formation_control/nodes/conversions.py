@@ -280,7 +280,8 @@ def _step(sec: int, nsec: int, rate: float) -> int:
 
 
 def odom_from_cdr(data: bytes, rate: float):
-    """``(k, q (3,), nu (2,))`` from serialized Odometry, or ``None`` if malformed/non-finite."""
+    """``(k, q, nu)`` (tuples of floats) from serialized Odometry, or ``None`` if malformed
+    or non-finite; ``q = (x, y, yaw)`` with the yaw read from the quaternion."""
     try:
         sec, nsec, p = _payload(data, 2, _ODOM_DOUBLES)
         x, y = _D2.unpack_from(data, p)
@@ -292,11 +293,11 @@ def odom_from_cdr(data: bytes, rate: float):
     vals = (x, y, qz, qw, vf, va)
     if not all(map(_isfinite, vals)) or (qz == 0.0 and qw == 0.0):
         return None
-    return _step(sec, nsec, rate), np.array((x, y, 2.0 * math.atan2(qz, qw))), np.array((vf, va))
+    return _step(sec, nsec, rate), (x, y, 2.0 * math.atan2(qz, qw)), (vf, va)
 
 
 def edge_from_cdr(data: bytes, rate: float):
-    """``(k, z (2,), zdot (2,))`` from a serialized edge Odometry, or ``None``."""
+    """``(k, z, zdot)`` (2-tuples of floats) from a serialized edge Odometry, or ``None``."""
     try:
         sec, nsec, p = _payload(data, 2, _ODOM_DOUBLES)
         z = _D2.unpack_from(data, p)
@@ -305,11 +306,11 @@ def edge_from_cdr(data: bytes, rate: float):
         return None
     if not all(map(_isfinite, z + zd)):
         return None
-    return _step(sec, nsec, rate), np.array(z), np.array(zd)
+    return _step(sec, nsec, rate), z, zd
 
 
 def wrench_from_cdr(data: bytes, rate: float):
-    """``(k, f (2,))`` from a serialized WrenchStamped, or ``None``."""
+    """``(k, (force.x, torque.z))`` from a serialized WrenchStamped, or ``None``."""
     try:
         sec, nsec, p = _payload(data, 1, 6)
         (a,) = _D1.unpack_from(data, p)
@@ -318,4 +319,4 @@ def wrench_from_cdr(data: bytes, rate: float):
         return None
     if not (_isfinite(a) and _isfinite(b)):
         return None
-    return _step(sec, nsec, rate), np.array((a, b))
+    return _step(sec, nsec, rate), (a, b)

@@ -47,8 +47,8 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
-from formation_control.core import model
-from formation_control.core.controller import incidence_sum
+from formation_control.core import kernel
+from formation_control.core.kernel import RobotKernel
 from formation_control.core.scenario import Scenario, ScenarioError
 from formation_control.core.simulation import RobotGroup
 
@@ -94,12 +94,14 @@ class _RobotNode(FormationNode):
             raise ConfigError(str(exc)) from None
         self.stale_age = float(self.params["stale_age"])
         self.group = RobotGroup(self.sc, [self.i])
+        # the per-step math on floats, bit for bit the group code (core/kernel.py)
+        self.kernel = RobotKernel(self.group)
         self.expected = expected_subscribers(self.sc, self.expect_recorder, self.intra_process)
         self.peer: _RobotNode | None = None  # the other node of this robot (intra-process)
         self.mailbox: IntraProcess | None = None
         g = self.sc.graph
         self.graph = g
-        self.d_ac_all = np.array([r.d_ac for r in self.sc.robots])
+        self.d_ac_all = [float(r.d_ac) for r in self.sc.robots]
         self.log: dict[str, list] = {}
 
     def _log(self, **kv) -> None:
@@ -159,13 +161,13 @@ class PlantNode(_RobotNode):
                 raw=True,
             )
         q, nu = self.group.initial_plant()
-        self.q, self.nu = q, nu  # (1,3), (1,2) at step self.k
+        self.q, self.nu = q[0].tolist(), nu[0].tolist()  # (x_A, y_A, φ), (v_f, v_a) at self.k
         self.k = -1
-        self.u_buf: dict[int, np.ndarray] = {}
-        self.d_buf: dict[int, np.ndarray] = {}
+        self.u_buf: dict[int, tuple] = {}  # step -> (force, torque)
+        self.d_buf: dict[int, tuple] = {}
         self.nbr: dict[int, dict[int, tuple]] = {j: {} for j in self.neighbours}
         self.pending: dict[int, tuple] = {}  # step -> (r, rdot, set of edges still to publish)
-        self.u_latest = np.zeros((1, 2))
+        self.u_latest = (0.0, 0.0)
         self.d_latest = None
         self._timer = None
         self._logged_final = False
@@ -185,10 +187,10 @@ class PlantNode(_RobotNode):
             return
         k, f = got
         if self.mode == "realtime":
-            setattr(self, latest, f[None])
+            setattr(self, latest, f)
             return
         if k >= max(self.k, 0):
-            buf[k] = f[None]
+            buf[k] = f
             self._try_step()
 
     def _on_neighbour(self, j: int, msg: bytes) -> None:
@@ -216,15 +218,14 @@ class PlantNode(_RobotNode):
     def _publish_state(self, k: int) -> None:
         self.k = k
         sch = self.schedule
-        data = self._odom_codec.state(k, sch.rate, self.q[0], self.nu[0])
+        data = self._odom_codec.state(k, sch.rate, self.q, self.nu)
         self.pub_odom.publish(data)
         if self.mailbox is not None:
             self.mailbox.post(self.peer._on_odom, data)
         if self.owned:
-            d_ac = self.group.d_ac
             self.pending[k] = (
-                model.front_point(self.q, d_ac)[0],
-                model.front_velocity(self.q, self.nu, d_ac)[0],
+                self.kernel.front_point(self.q),
+                self.kernel.front_velocity(self.q, self.nu),
                 {l for l, _ in self.owned},
             )
             self._try_edges(k)
@@ -238,10 +239,7 @@ class PlantNode(_RobotNode):
         for l, j in self.owned:
             if l in todo and k in self.nbr[j]:
                 qj, nuj = self.nbr[j][k]
-                dj = self.d_ac_all[j : j + 1]
-                rj = model.front_point(qj[None], dj)[0]
-                rdj = model.front_velocity(qj[None], nuj[None], dj)[0]
-                data = self._edge_codec[l].edge(k, rate, r - rj, rd - rdj)
+                data = self._edge_codec[l].edge(k, rate, *self._edge(r, rd, j, qj, nuj))
                 self.pub_edge[l].publish(data)
                 if self.mailbox is not None:
                     self.mailbox.post(self.peer._on_edge, l, data)
@@ -250,6 +248,13 @@ class PlantNode(_RobotNode):
             del self.pending[k]
             for j in self.neighbours:
                 self.nbr[j].pop(k, None)
+
+    def _edge(self, r, rd, j: int, qj, nuj) -> tuple[tuple, tuple]:
+        """``z_l = r_i - r_j`` and ``ż_l`` from this robot's front point and j's odometry."""
+        dj = self.d_ac_all[j]
+        rj = kernel.front_point(qj, dj)
+        rdj = kernel.front_velocity(qj, nuj, dj)
+        return (r[0] - rj[0], r[1] - rj[1]), (rd[0] - rdj[0], rd[1] - rdj[1])
 
     def _try_step(self) -> None:
         if not self.ready or self.mode != "lockstep":
@@ -264,8 +269,8 @@ class PlantNode(_RobotNode):
             if u is None or d0 is None or d1 is None:
                 return
             if k % every == 0:
-                self._log(k=k, q=self.q[0].copy(), nu=self.nu[0].copy(), d=d0[0].copy())
-            self.q, self.nu = self.group.plant_step(
+                self._log(k=k, q=tuple(self.q), nu=tuple(self.nu), d=tuple(d0))
+            self.q, self.nu = self.kernel.plant_step(
                 self.q, self.nu, u, d0, d1, self.h, mismatched=(k >= sch.k_mismatch)
             )
             del self.u_buf[k], self.d_buf[k]
@@ -273,7 +278,7 @@ class PlantNode(_RobotNode):
         if self.k == K and not self._logged_final and K in self.d_buf:
             self._logged_final = True
             if K % every == 0:
-                self._log(k=K, q=self.q[0].copy(), nu=self.nu[0].copy(), d=self.d_buf[K][0].copy())
+                self._log(k=K, q=tuple(self.q), nu=tuple(self.nu), d=tuple(self.d_buf[K]))
 
     def _rt_tick(self) -> None:
         sch = self.schedule
@@ -305,7 +310,7 @@ class PlantNode(_RobotNode):
         sch = self.schedule
         k = self.k
         d = self.d_latest
-        self.q, self.nu = self.group.plant_step(
+        self.q, self.nu = self.kernel.plant_step(
             self.q, self.nu, self.u_latest, d, d, self.h, mismatched=(k >= sch.k_mismatch)
         )
         self.k = k + 1
@@ -314,25 +319,20 @@ class PlantNode(_RobotNode):
         """Own state and owned edges (latest neighbour data) at step ``self.k``."""
         sch = self.schedule
         k = self.k
-        data = self._odom_codec.state(k, sch.rate, self.q[0], self.nu[0])
+        data = self._odom_codec.state(k, sch.rate, self.q, self.nu)
         if publish:
             self.pub_odom.publish(data)
         if self.peer is not None:
             self.peer._on_odom(data)
         if not self.owned:
             return
-        d_ac = self.group.d_ac
-        r = model.front_point(self.q, d_ac)[0]
-        rd = model.front_velocity(self.q, self.nu, d_ac)[0]
+        r = self.kernel.front_point(self.q)
+        rd = self.kernel.front_velocity(self.q, self.nu)
         for l, j in self.owned:
             latest = self.nbr[j].get(0)
             if latest is None:
                 continue
-            qj, nuj = latest
-            dj = self.d_ac_all[j : j + 1]
-            rj = model.front_point(qj[None], dj)[0]
-            rdj = model.front_velocity(qj[None], nuj[None], dj)[0]
-            data = self._edge_codec[l].edge(k, sch.rate, r - rj, rd - rdj)
+            data = self._edge_codec[l].edge(k, sch.rate, *self._edge(r, rd, j, *latest))
             if publish:
                 self.pub_edge[l].publish(data)
             if self.peer is not None:
@@ -347,8 +347,8 @@ class ControllerNode(_RobotNode):
         super().__init__("controller", robot_id, scenario, **kwargs)
         inc = self.graph.incident_edges(self.i)
         self.edges = [l for l, _ in inc]
-        self.signs = np.array([s for _, s in inc])
-        self.z_star = np.asarray(self.graph.z_star)[self.edges]
+        self.signs = [float(s) for _, s in inc]
+        self.z_star = np.asarray(self.graph.z_star)[self.edges].tolist()
         name = robot_id
         self.pub_u = self.create_publisher(WrenchStamped, topic_control(name), QOS_DATA)
         self.pub_est = self.create_publisher(Float64MultiArray, topic_estimates(name), QOS_DATA)
@@ -365,8 +365,7 @@ class ControllerNode(_RobotNode):
             self.create_subscription(
                 Odometry, topic_edge(l), lambda m, l=l: self._on_edge(l, m), QOS_DATA, raw=True
             )
-        self.ctrl = self.group.controller
-        self.state = self.group.initial_controller()
+        self.state = RobotKernel.state_of(self.group.initial_controller())
         self.k = 0
         self.odom_buf: dict[int, tuple] = {}
         self.edge_buf: dict[int, dict[int, tuple]] = {l: {} for l in self.edges}
@@ -425,20 +424,21 @@ class ControllerNode(_RobotNode):
         publish: bool = True,
     ):
         sch = self.schedule
-        s = incidence_sum(self.signs, zs, self.z_star)
-        sd = incidence_sum(self.signs, zds)
-        out = self.ctrl.output(self.state, nu[None], q[None, 2], s[None], sd[None])
-        data = self._u_codec.encode(k, sch.rate, out.u[0])
+        kern = self.kernel
+        s = kern.edge_sum(self.signs, zs, self.z_star)
+        sd = kern.edge_sum(self.signs, zds)
+        out = kern.output(self.state, nu, q[2], s, sd)
+        data = self._u_codec.encode(k, sch.rate, out.u)
         if publish or last:
             self.pub_u.publish(data)
         if self.mailbox is not None:
             self.mailbox.post(self.peer._on_control, data)
-        xi = self.state.xi_hat[0].copy()
+        xi = self.state.xi_hat  # replaced, never modified, by update
         if k % sch.log_every == 0:
-            self._log(k=k, q=q.copy(), nu=nu.copy(), u=out.u[0].copy(), xi=xi)
+            self._log(k=k, q=q, nu=nu, u=out.u, xi=xi)
         if not last:
             # real time: the controller states advance over the steps that elapsed
-            self.state = self.ctrl.update(self.state, out, self.h * elapsed, adaptation)
+            self.state = kern.update(self.state, out, self.h * elapsed, adaptation)
         if k % sch.log_every == 0 or last:
             self.pub_est.publish(cv.estimates_to_msg(k, xi))
 

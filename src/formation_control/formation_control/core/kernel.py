@@ -1,0 +1,211 @@
+"""The step functions of *one* robot on Python floats, bit for bit those of the group code.
+
+A ROS robot process steps one robot: its plant (2) and its controller (23).
+Calling the batched numpy functions with ``n = 1`` costs about 60 µs per step,
+almost all of it numpy's per-call overhead on arrays of two to sixteen numbers.
+:class:`RobotKernel` performs the same floating-point operations, in the same
+order, on Python floats (about 4 times faster), so that
+
+* ``RobotKernel(group).plant_step(...)`` == ``model.plant_step`` (RK4 of (2)),
+* ``front_point`` / ``front_velocity`` == ``model.front_point`` (4) /
+  ``model.front_velocity`` (7),
+* ``edge_sum`` == :func:`~.controller.incidence_sum` (``s_i``, ``ṡ_i``),
+* ``output`` / ``update`` == :meth:`~.controller.Controller.output` (15)-(17), (23) /
+  :meth:`~.controller.Controller.update` (the sampled scheme),
+
+*exactly* (not to a tolerance): each batched function uses only elementwise
+IEEE operations and column-ordered sums (:func:`~.controller._matvec`), and each
+function here repeats them one by one.  The formulas are documented once, on the
+batched functions; ``test/test_kernel.py`` checks the equality bitwise on random
+data for both parametrizations, and the lockstep tests check it end to end
+(ROS nodes, which use this kernel, against ``simulate_sampled``, which uses the
+batched code).
+
+Vectors are lists (or tuples) of floats: ``q = (x_A, y_A, φ)``, ``nu = (v_f, v_a)``,
+``u, d = (force, torque)``; controller states ``eta, zeta (m,)``, ``xi_hat (p,)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .simulation import RobotGroup
+
+__all__ = ["RobotKernel", "KernelState", "KernelOutput", "front_point", "front_velocity"]
+
+Vec = Sequence[float]
+
+
+def _matvec(At: list[list[float]], x: Vec) -> list[float]:
+    """``A x`` from the columns ``At = Aᵀ`` (lists), summed in column order like
+    :func:`~.controller._matvec`: ``((A₀x₀ + A₁x₁) + A₂x₂) + …``."""
+    x0 = x[0]
+    out = [a * x0 for a in At[0]]
+    for j in range(1, len(At)):
+        xj = x[j]
+        out = [o + a * xj for o, a in zip(out, At[j])]
+    return out
+
+
+@dataclass
+class KernelState:
+    """Controller states of one robot: ``eta, zeta (m,)``, ``xi_hat (p,)`` as lists."""
+
+    eta: list[float]
+    zeta: list[float]
+    xi_hat: list[float]
+
+
+@dataclass
+class KernelOutput:
+    """What one evaluation of (23) gives for one robot (see ``ControlOutput``)."""
+
+    u: list[float]
+    Z: list[float]
+    rho_t: list[list[float]]  # ρᵀ: p rows (ρ[0, j], ρ[1, j])
+    eta_input: list[float]
+    zeta_input: list[float]
+
+
+class RobotKernel:
+    """Plant and controller steps of the single robot of ``group`` (``group.n == 1``)."""
+
+    def __init__(self, group: RobotGroup):
+        if group.n != 1:
+            raise ValueError(f"RobotKernel steps one robot; the group has {group.n}")
+        c = group.controller
+        self.m, self.p = c.m, c.p
+        self.d_ac = float(group.d_ac[0])
+        self.mass = {flag: group.mass[flag][0].tolist() for flag in (False, True)}
+        self._controller = c
+        self._scale = c._ev_scale[0].tolist()
+        self._m1 = c.m1[0].tolist()
+        self._M0 = c.M0[0].tolist()
+        self._cF = c._cF[0].tolist()
+        self._WZt = c._WZt[0].tolist()
+        self._Wabt = c._Wabt[0].tolist()
+        self._Wint = c._Wint[0].tolist()
+        self._Gammat = c._Gammat[0].tolist()
+        self._disc: dict[float, tuple[list, list]] = {}
+
+    # -------------------------------------------------------------- initial data
+    @staticmethod
+    def state_of(state) -> KernelState:
+        """A :class:`KernelState` from a group's ``ControllerState`` (row 0)."""
+        return KernelState(state.eta[0].tolist(), state.zeta[0].tolist(), state.xi_hat[0].tolist())
+
+    # --------------------------------------------------------------------- plant
+    def front_point(self, q: Vec) -> tuple[float, float]:
+        """This robot's front point, eq. (4) (:func:`front_point`)."""
+        return front_point(q, self.d_ac)
+
+    def front_velocity(self, q: Vec, nu: Vec) -> tuple[float, float]:
+        """This robot's front-point velocity, eq. (7) (:func:`front_velocity`)."""
+        return front_velocity(q, nu, self.d_ac)
+
+    def plant_step(
+        self, q: Vec, nu: Vec, u: Vec, d0: Vec, d1: Vec, h: float, mismatched: bool
+    ) -> tuple[list[float], list[float]]:
+        """One RK4 step of (2) with the true masses (:func:`~.model.plant_step`)."""
+        mass = self.mass[mismatched]
+        a0 = [(u[0] + d0[0]) / mass[0], (u[1] + d0[1]) / mass[1]]
+        a1 = [(u[0] + d1[0]) / mass[0], (u[1] + d1[1]) / mass[1]]
+        am = [0.5 * (a0[0] + a1[0]), 0.5 * (a0[1] + a1[1])]
+        x = [q[0], q[1], q[2], nu[0], nu[1]]
+        hh = 0.5 * h
+        k1 = _rhs(x, a0)
+        k2 = _rhs([xi + hh * ki for xi, ki in zip(x, k1)], am)
+        k3 = _rhs([xi + hh * ki for xi, ki in zip(x, k2)], am)
+        k4 = _rhs([xi + h * ki for xi, ki in zip(x, k3)], a1)
+        h6 = h / 6.0
+        x = [xi + h6 * (a + 2.0 * (b + c) + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4)]
+        return x[:3], x[3:]
+
+    # ---------------------------------------------------------------- controller
+    @staticmethod
+    def edge_sum(signs: Vec, values, offsets=None) -> tuple[float, float]:
+        """``Σ_l b_il (x_l - x_l*)`` (:func:`~.controller.incidence_sum`), 2-vectors."""
+        if offsets is not None:
+            values = [(v[0] - o[0], v[1] - o[1]) for v, o in zip(values, offsets)]
+        b = signs[0]
+        v = values[0]
+        a0, a1 = b * v[0], b * v[1]
+        for e in range(1, len(signs)):
+            b = signs[e]
+            v = values[e]
+            a0 = a0 + b * v[0]
+            a1 = a1 + b * v[1]
+        return a0, a1
+
+    def output(self, state: KernelState, nu: Vec, phi: float, s: Vec, sdot: Vec) -> KernelOutput:
+        """(15)-(17) and (23) for one robot (:meth:`~.controller.Controller.output`)."""
+        m, p = self.m, self.p
+        # Z and V̇ (error_variables)
+        c, sn = math.cos(phi), math.sin(phi)
+        s1, s2 = s[0], s[1]
+        va = nu[1]
+        r1 = sdot[0] + va * s2
+        r2 = sdot[1] - va * s1
+        sc0, sc1 = self._scale
+        Z = [nu[0] + sc0 * (c * s1 + sn * s2), nu[1] + sc1 * (c * s2 - sn * s1)]
+        Vdot = [-(sc0 * (c * r1 + sn * r2)), -(sc1 * (c * r2 - sn * r1))]
+        WZ = _matvec(self._WZt, Z)
+        a = [w - e for w, e in zip(WZ[:m], state.eta)]
+        b = [z + w for z, w in zip(state.zeta, WZ[m : 2 * m])]
+        ab = _matvec(self._Wabt, a + b)
+        F0, F1 = Vdot[0] * self._m1[0], Vdot[1] * self._m1[1]
+        rho_t = [[ab[2 * j] - cf * F0, ab[2 * j + 1] - cf * F1] for j, cf in enumerate(self._cF)]
+        rx = _matvec(rho_t, state.xi_hat)
+        ubar = [-ab[2 * p] - WZ[2 * m] - rx[0], -ab[2 * p + 1] - WZ[2 * m + 1] - rx[1]]
+        u = [ubar[0] + self._M0[0] * Vdot[0], ubar[1] + self._M0[1] * Vdot[1]]
+        inputs = _matvec(self._Wint, ubar + Vdot)
+        eta_input = [x - w for x, w in zip(inputs[:m], WZ[2 * m + 2 : 3 * m + 2])]
+        zeta_input = [w + x for w, x in zip(WZ[3 * m + 2 :], inputs[m:])]
+        return KernelOutput(u, Z, rho_t, eta_input, zeta_input)
+
+    def update(
+        self, state: KernelState, out: KernelOutput, h: float, adaptation: bool
+    ) -> KernelState:
+        """One sample of the controller states (:meth:`~.controller.Controller.update`)."""
+        Adt, Bdt = self._discretization(h)
+        eta = [x + y for x, y in zip(_matvec(Adt, state.eta), _matvec(Bdt, out.eta_input))]
+        zeta = [x + y for x, y in zip(_matvec(Adt, state.zeta), _matvec(Bdt, out.zeta_input))]
+        if adaptation:
+            Z0, Z1 = out.Z
+            grad = [r[0] * Z0 + r[1] * Z1 for r in out.rho_t]
+            step = _matvec(self._Gammat, grad)
+            xi_hat = [x + h * g for x, g in zip(state.xi_hat, step)]
+        else:
+            xi_hat = state.xi_hat
+        return KernelState(eta, zeta, xi_hat)
+
+    def _discretization(self, h: float) -> tuple[list, list]:
+        if h not in self._disc:
+            Adt, Bdt = self._controller._discretization_t(h)
+            self._disc[h] = (Adt[0].tolist(), Bdt[0].tolist())
+        return self._disc[h]
+
+
+def front_point(q: Vec, d_ac: float) -> tuple[float, float]:
+    """``r = (x_A + d cos φ, y_A + d sin φ)``, eq. (4) (:func:`~.model.front_point`)."""
+    phi = q[2]
+    return q[0] + d_ac * math.cos(phi), q[1] + d_ac * math.sin(phi)
+
+
+def front_velocity(q: Vec, nu: Vec, d_ac: float) -> tuple[float, float]:
+    """``ṙ = G(φ)ᵀ ν``, eq. (7) (:func:`~.model.front_velocity`)."""
+    phi = q[2]
+    c, s = math.cos(phi), math.sin(phi)
+    vf = nu[0]
+    dva = d_ac * nu[1]
+    return vf * c - dva * s, vf * s + dva * c
+
+
+def _rhs(x: list[float], acc: list[float]) -> list[float]:
+    """``ẋ`` of the stacked state ``(x_A, y_A, φ, v_f, v_a)`` (:func:`~.model._rhs`)."""
+    phi = x[2]
+    return [x[3] * math.cos(phi), x[3] * math.sin(phi), x[4], acc[0], acc[1]]
