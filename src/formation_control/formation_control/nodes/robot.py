@@ -1,9 +1,11 @@
 """``formation_robot``: the plant and the controller of one robot, in one process.
 
 Nodes ``/<robot_id>/plant`` (:class:`PlantNode`) and ``/<robot_id>/controller``
-(:class:`ControllerNode`) each build ``RobotGroup(scenario, [i])`` and call the
-same core functions, in the same order and with the same values, as
-``simulate_sampled`` (docs/design.md, "Discrete-time scheme").
+(:class:`ControllerNode`) each build ``RobotGroup(scenario, [i])`` and step with
+its :class:`~formation_control.core.kernel.RobotKernel`: the floating-point
+operations of ``simulate_sampled``'s batched functions, in the same order and
+with the same values, on Python floats (docs/design.md, "Discrete-time scheme"
+and "Core API").
 
 Lockstep mode (default; bit-compatible with ``simulate_sampled``): every
 message carries its step ``k`` in its stamp and is buffered by step, so the
