@@ -530,8 +530,10 @@ def test_recorder_bad_parameters(tmp_path, args, message):
 
 
 @pytest.mark.ros
-def test_recorder_node_sim_time_log_time(ros_env, tmp_path):
-    """With use_sim_time the bag (log) time is the /clock time at receipt."""
+@pytest.mark.parametrize("record_clock", [True, False])
+def test_recorder_node_sim_time_log_time(ros_env, tmp_path, record_clock):
+    """With use_sim_time the bag (log) time is the /clock time at receipt (read from the
+    recorded /clock messages, or from the node's ROS clock when /clock is not recorded)."""
     rclpy = ros_env
     from nav_msgs.msg import Odometry
     from rclpy.parameter import Parameter
@@ -545,7 +547,7 @@ def test_recorder_node_sim_time_log_time(ros_env, tmp_path):
     rec = RecorderNode(
         parameter_overrides=[
             Parameter("output", value=str(out)),
-            Parameter("topics", value=["/robot_1/odom", "/clock"]),
+            Parameter("topics", value=["/robot_1/odom"] + (["/clock"] if record_clock else [])),
             Parameter("use_sim_time", value=True),
         ]
     )
@@ -555,15 +557,19 @@ def test_recorder_node_sim_time_log_time(ros_env, tmp_path):
     executor = make_executor("events")
     executor.add_node(rec)
     try:
-        # the recorder's raw /clock subscription and the node's TimeSource both match
-        assert _spin_until(executor, lambda: clock_pub.get_subscription_count() >= 2, 10)
+        # the node's TimeSource and (if recorded) the recorder's raw /clock subscription
+        n_clock = 2 if record_clock else 1
+        assert _spin_until(executor, lambda: clock_pub.get_subscription_count() >= n_clock, 10)
         assert _spin_until(executor, lambda: odom_pub.get_subscription_count() >= 1, 10)
         msg = Clock()
         msg.clock.sec = 42
+        msg.clock.nanosec = 5
         clock_pub.publish(msg)
         assert _spin_until(
-            executor, lambda: rec.get_clock().now().nanoseconds == 42_000_000_000, 10
+            executor, lambda: rec.get_clock().now().nanoseconds == 42_000_000_005, 10
         )
+        if record_clock:
+            assert _spin_until(executor, lambda: rec.counts["/clock"] == 1, 10)
         odom_pub.publish(Odometry())
         assert _spin_until(executor, lambda: rec.counts["/robot_1/odom"] == 1, 10)
     finally:
@@ -573,4 +579,6 @@ def test_recorder_node_sim_time_log_time(ros_env, tmp_path):
         pub_node.destroy_node()
     with Reader(out) as reader:
         stamps = {c.topic: ts for c, ts, _ in reader.messages()}
-    assert stamps["/robot_1/odom"] == 42_000_000_000
+    assert stamps["/robot_1/odom"] == 42_000_000_005
+    if record_clock:
+        assert stamps["/clock"] == 42_000_000_005

@@ -21,8 +21,9 @@ its publishers (reliable and transient-local only if every publisher offers
 it), like rosbag2's adaptive QoS.
 
 Timestamps: a message's bag (log) time is the node's clock at receipt — sim
-time when ``use_sim_time`` is true (0 until the first ``/clock`` arrives),
-system time otherwise.  The bag order is therefore receipt order; stamped
+time when ``use_sim_time`` is true (0 until the first ``/clock`` arrives; the
+latest recorded ``/clock`` message when ``/clock`` is recorded, which is what
+the ROS clock holds too), system time otherwise.  The bag order is therefore receipt order; stamped
 messages keep their ``header.stamp`` which the analysis uses
 (:func:`~formation_control.tools.bag_reader.read_run`), so the analysis does not
 depend on DDS delivery jitter.
@@ -36,6 +37,7 @@ from __future__ import annotations
 
 import importlib
 import signal
+import struct
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -300,6 +302,7 @@ class RecorderNode(Node):
         # Log time source: the node's ROS clock.  Without sim time the ROS clock is the
         # system clock, and time.time_ns() reads it ~40x cheaper than Clock.now().
         self._now_ns: Callable[[], int] = time.time_ns
+        self._clock_ns: int | None = None  # the latest recorded /clock, in ns
         self._select_clock()
         self.add_post_set_parameters_callback(lambda _params: self._select_clock())
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -362,12 +365,29 @@ class RecorderNode(Node):
     def _select_clock(self) -> None:
         if self.get_parameter("use_sim_time").value:
             now = self._clock.now
-            self._now_ns = lambda: now().nanoseconds
+
+            def sim_ns() -> int:
+                # sim time is the latest /clock: when /clock is recorded, its messages
+                # give it without Clock.now() (≈ 20 % of the recorder's Python time in
+                # a lockstep run, py-spy); before the first one, the ROS clock (0)
+                t = self._clock_ns
+                return now().nanoseconds if t is None else t
+
+            self._now_ns = sim_ns
         else:
             self._now_ns = time.time_ns
 
     def _make_callback(self, topic: str) -> Callable[[bytes], None]:
         write = self.bag.writer_for(topic)
+        if topic == "/clock":
+
+            def on_clock(raw: bytes) -> None:
+                t = _clock_ns(raw)
+                if t is not None:
+                    self._clock_ns = t
+                write(self._now_ns(), raw)
+
+            return on_clock
         if topic == "/formation/phase":
 
             def on_phase(raw: bytes) -> None:
@@ -424,6 +444,14 @@ class RecorderNode(Node):
         self.get_logger().info(
             f"bag {self.bag.path} closed: {total} messages in {elapsed:.1f} s ({lines})"
         )
+
+
+def _clock_ns(raw: bytes) -> int | None:
+    """``clock`` of a CDR rosgraph_msgs/Clock in ns, or ``None`` if too short."""
+    if len(raw) < 12:
+        return None
+    sec, nsec = struct.unpack_from("<iI" if raw[1] in (1, 3) else ">iI", raw, 4)
+    return sec * 1_000_000_000 + nsec
 
 
 def _string_data(raw: bytes) -> str:
