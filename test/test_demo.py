@@ -432,6 +432,16 @@ def test_bad_input(args, word, tmp_path):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.parametrize("domain", ["240", "abc", "-1"])
+def test_bad_domain_id(domain, tmp_path):
+    proc = run_demo("--out", tmp_path / "run", timeout=60, ROS_DOMAIN_ID=domain)
+    assert proc.returncode == 2, _fail_msg(proc)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "ROS_DOMAIN_ID" in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr and "started" not in proc.stdout
+    assert not (tmp_path / "run").exists()
+
+
 def test_bad_scenario_content(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text(SCENARIO.read_text().replace("lambda_z: 2.0", "lambda_z: -2.0"))

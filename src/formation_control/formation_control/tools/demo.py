@@ -115,6 +115,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
+MAX_DOMAIN_ID = 232  # the largest domain id whose RTPS ports fit (ROS 2 docs, Fast DDS)
+
+
 def _validate(args: argparse.Namespace):
     """Load the scenario and check rate/duration/out; returns the Scenario."""
     from formation_control.core.scenario import ScenarioError, load_scenario
@@ -143,6 +146,14 @@ def _validate(args: argparse.Namespace):
         )
     if args.duration is None:
         args.duration = float(scenario.schedule.duration)
+    domain = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    if domain and not (domain.isdigit() and int(domain) <= MAX_DOMAIN_ID):
+        # rcl would start the children anyway; Fast DDS then fails on its port numbers
+        raise DemoError(
+            f"ROS_DOMAIN_ID={domain!r} is not a usable domain id (an integer "
+            f"0-{MAX_DOMAIN_ID}; Fast DDS derives its UDP ports from it)",
+            2,
+        )
     if args.out is None:
         args.out = Path.cwd() / "runs" / time.strftime("%Y%m%d-%H%M%S")
     args.out = Path(args.out).expanduser().resolve()
