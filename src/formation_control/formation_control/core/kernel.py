@@ -21,6 +21,13 @@ data for both parametrizations, and the lockstep tests check it end to end
 (ROS nodes, which use this kernel, against ``simulate_sampled``, which uses the
 batched code).
 
+Two properties of the platform are assumed and tested rather than guaranteed by
+numpy's documentation: ``np.cos``/``np.sin`` on float64 arrays give the same
+doubles as ``math.cos``/``math.sin`` (true here, checked on 6·10⁶ random
+arguments; a numpy build with SIMD trigonometry would break it), and a
+reduction over a non-innermost axis adds in index order.  If either fails,
+``test/test_kernel.py`` fails first.
+
 Vectors are lists (or tuples) of floats: ``q = (x_A, y_A, φ)``, ``nu = (v_f, v_a)``,
 ``u, d = (force, torque)``; controller states ``eta, zeta (m,)``, ``xi_hat (p,)``.
 """
