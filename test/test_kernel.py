@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 
 from formation_control.core import model
-from formation_control.core.controller import ControllerState, incidence_sum
+from formation_control.core.controller import ControllerState
 from formation_control.core.kernel import KernelState, RobotKernel
 from formation_control.core.scenario import load_scenario
 from formation_control.core.simulation import (
+    EdgeMeasurements,
     RobotGroup,
     _groups,
     odometry_yaw,
@@ -104,17 +105,23 @@ def test_plant_step_and_front_point_bitwise(fleet):
                 assert np.array_equal(k.front_velocity(q[a], nu[a]), rd[a])
 
 
-def test_edge_sum_is_incidence_sum_bitwise():
+def test_edge_sum_equals_edge_measurements_bitwise(fleet):
+    """The controller's edge sums equal the reference's (EdgeMeasurements), per robot."""
+    sc, _, _ = fleet
+    g = sc.graph
+    measure = EdgeMeasurements(g, np.array([r.d_ac for r in sc.robots]))
+    z_star = np.asarray(g.z_star, float)
     rng = np.random.default_rng(13)
-    for n_edges in (1, 2, 3, 5):
-        for _ in range(200):
-            signs = rng.choice([-1.0, 1.0], size=n_edges)
-            values = rng.normal(size=(n_edges, 2)) * 10.0 ** rng.uniform(-3, 3, size=(n_edges, 1))
-            offsets = rng.normal(size=(n_edges, 2)) * 5
-            want = incidence_sum(signs, values, offsets)
-            got = RobotKernel.edge_sum(signs.tolist(), values.tolist(), offsets.tolist())
-            assert np.array_equal(got, want)
-            assert np.array_equal(RobotKernel.edge_sum(signs, values), incidence_sum(signs, values))
+    for _ in range(200):
+        z = rng.normal(size=(g.n_edges, 2)) * 10.0 ** rng.uniform(-3, 3, size=(g.n_edges, 1))
+        s_ref, sd_ref = measure._sum(z - z_star), measure._sum(z)
+        for i in range(sc.n_robots):
+            inc = g.incident_edges(i)
+            signs = [float(b) for _, b in inc]
+            edges = [l for l, _ in inc]
+            s = RobotKernel.edge_sum(signs, z[edges].tolist(), z_star[edges].tolist())
+            assert np.array_equal(s, s_ref[i])
+            assert np.array_equal(RobotKernel.edge_sum(signs, z[edges].tolist()), sd_ref[i])
 
 
 def test_kernel_fleet_equals_simulate_sampled_bitwise(fleet):

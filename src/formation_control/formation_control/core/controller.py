@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-__all__ = ["Controller", "ControllerState", "ControlOutput", "error_variables", "incidence_sum"]
+__all__ = ["Controller", "ControllerState", "ControlOutput", "error_variables"]
 
 
 def _matvec(At: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -45,24 +45,6 @@ def _matvec(At: np.ndarray, x: np.ndarray) -> np.ndarray:
 def _transposed(A: np.ndarray) -> np.ndarray:
     """``(n, a, b) -> (n, b, a)`` contiguous, the operand layout of :func:`_matvec`."""
     return np.ascontiguousarray(np.swapaxes(A, 1, 2))
-
-
-def incidence_sum(signs, values, offsets=None) -> np.ndarray:
-    """``Σ_l b_il (x_l - x_l*)`` for one robot: ``signs (E,)``, ``values (E, 2)``.
-
-    ``offsets`` (``(E, 2)``, e.g. ``z_l*``) are subtracted first.  This is the
-    only way edge data enter the controller.  The terms are added in edge order,
-    one after the other, so that :class:`~.simulation.EdgeMeasurements` can do
-    the same arithmetic for the whole fleet at once.
-    """
-    values = np.asarray(values, dtype=float)
-    if offsets is not None:
-        values = values - offsets
-    signs = np.asarray(signs, dtype=float)
-    acc = signs[0] * values[0]
-    for e in range(1, signs.shape[0]):
-        acc = acc + signs[e] * values[e]
-    return acc
 
 
 def error_variables(nu, phi, s, sdot, M0, d_ac, lambda_z) -> tuple[np.ndarray, np.ndarray]:

@@ -9,7 +9,7 @@ order, on Python floats (about 4 times faster), so that
 * ``RobotKernel(group).plant_step(...)`` == ``model.plant_step`` (RK4 of (2)),
 * ``front_point`` / ``front_velocity`` == ``model.front_point`` (4) /
   ``model.front_velocity`` (7),
-* ``edge_sum`` == :func:`~.controller.incidence_sum` (``s_i``, ``ṡ_i``),
+* ``edge_sum`` == the edge sums of :class:`~.simulation.EdgeMeasurements` (``s_i``, ``ṡ_i``),
 * ``output`` / ``update`` == :meth:`~.controller.Controller.output` (15)-(17), (23) /
   :meth:`~.controller.Controller.update` (the sampled scheme),
 
@@ -135,7 +135,13 @@ class RobotKernel:
     # ---------------------------------------------------------------- controller
     @staticmethod
     def edge_sum(signs: Vec, values, offsets=None) -> tuple[float, float]:
-        """``Σ_l b_il (x_l - x_l*)`` (:func:`~.controller.incidence_sum`), 2-vectors."""
+        """``Σ_l b_il (x_l - x_l*)`` over the robot's incident edges, in edge order.
+
+        ``values``/``offsets``: one 2-vector per incident edge (``offsets`` e.g.
+        ``z_l*``, subtracted first).  This is the only way edge data enter the
+        controller; :class:`~.simulation.EdgeMeasurements` does the same
+        arithmetic for the whole fleet at once.
+        """
         if offsets is not None:
             values = [(v[0] - o[0], v[1] - o[1]) for v, o in zip(values, offsets)]
         b = signs[0]

@@ -253,8 +253,8 @@ class EdgeMeasurements:
     Edge ``l = (i, j)`` is measured by robot i's plant: ``z_l = r_i - r_j`` from
     its own state and robot j's odometry (heading through :func:`odometry_yaw`);
     each controller reads its own odometry and sums its incident edges with the
-    arithmetic of :func:`controller.incidence_sum`, in the order of
-    ``graph.incident_edges``.
+    arithmetic of :meth:`kernel.RobotKernel.edge_sum` (the ROS controller's), in
+    the order of ``graph.incident_edges``.
     """
 
     def __init__(self, graph, d_ac: np.ndarray):
@@ -269,7 +269,7 @@ class EdgeMeasurements:
                 self.edge[i, c], self.sign[i, c, 0] = l, b
 
     def _sum(self, values: np.ndarray) -> np.ndarray:
-        # the arithmetic of controller.incidence_sum, for every robot at once
+        # the arithmetic of RobotKernel.edge_sum, for every robot at once
         acc = self.sign[:, 0] * values[self.edge[:, 0]]
         for c in range(1, self.edge.shape[1]):
             acc = acc + self.sign[:, c] * values[self.edge[:, c]]
