@@ -23,8 +23,8 @@ it), like rosbag2's adaptive QoS.
 Timestamps: a message's bag (log) time is the node's clock at receipt — sim
 time when ``use_sim_time`` is true (0 until the first ``/clock`` arrives; the
 latest recorded ``/clock`` message when ``/clock`` is recorded, which is what
-the ROS clock holds too), system time otherwise.  The bag order is therefore receipt order; stamped
-messages keep their ``header.stamp`` which the analysis uses
+the ROS clock holds too), system time otherwise.  The bag order is therefore
+receipt order; stamped messages keep their ``header.stamp`` which the analysis uses
 (:func:`~formation_control.tools.bag_reader.read_run`), so the analysis does not
 depend on DDS delivery jitter.
 
@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import importlib
 import signal
-import struct
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -57,7 +56,12 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, get_typestore
 
-from formation_control.tools.bag_reader import contract_topic, make_qos, scenario_topics
+from formation_control.tools.bag_reader import (
+    cdr_stamp,
+    contract_topic,
+    make_qos,
+    scenario_topics,
+)
 
 __all__ = ["BagRecorder", "RecorderError", "RecorderNode", "main", "topics_from_scenario"]
 
@@ -382,9 +386,9 @@ class RecorderNode(Node):
         if topic == "/clock":
 
             def on_clock(raw: bytes) -> None:
-                t = _clock_ns(raw)
-                if t is not None:
-                    self._clock_ns = t
+                stamp = cdr_stamp(raw)
+                if stamp is not None:
+                    self._clock_ns = stamp[0] * 1_000_000_000 + stamp[1]
                 write(self._now_ns(), raw)
 
             return on_clock
@@ -444,14 +448,6 @@ class RecorderNode(Node):
         self.get_logger().info(
             f"bag {self.bag.path} closed: {total} messages in {elapsed:.1f} s ({lines})"
         )
-
-
-def _clock_ns(raw: bytes) -> int | None:
-    """``clock`` of a CDR rosgraph_msgs/Clock in ns, or ``None`` if too short."""
-    if len(raw) < 12:
-        return None
-    sec, nsec = struct.unpack_from("<iI" if raw[1] in (1, 3) else ">iI", raw, 4)
-    return sec * 1_000_000_000 + nsec
 
 
 def _string_data(raw: bytes) -> str:

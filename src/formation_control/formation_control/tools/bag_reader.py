@@ -56,6 +56,7 @@ from rosbags.interfaces import (
 __all__ = [
     "BagError",
     "CONTRACT",
+    "cdr_stamp",
     "contract_topic",
     "make_qos",
     "qos_yaml",
@@ -192,12 +193,21 @@ def _one_line(exc: BaseException) -> str:
 _STAMP = {1: struct.Struct("<iI"), 0: struct.Struct(">iI")}  # CDR_LE / CDR_BE
 
 
-def _stamp_step(raw, rate: float) -> int | None:
-    """Step ``k`` of a serialized stamped message (Header first) without deserializing it."""
+def cdr_stamp(raw) -> tuple[int, int] | None:
+    """``(sec, nanosec)`` of the leading builtin_interfaces/Time of a CDR message
+    (a Header's stamp, a rosgraph_msgs/Clock) without deserializing it; ``None``
+    if too short."""
     if len(raw) < 12:
         return None
-    sec, nsec = _STAMP[raw[1] & 1].unpack_from(raw, 4)
-    return int(round((sec + nsec * 1e-9) * rate))
+    return _STAMP[raw[1] & 1].unpack_from(raw, 4)
+
+
+def _stamp_step(raw, rate: float) -> int | None:
+    """Step ``k`` of a serialized stamped message (Header first) without deserializing it."""
+    stamp = cdr_stamp(raw)
+    if stamp is None:
+        return None
+    return int(round((stamp[0] + stamp[1] * 1e-9) * rate))
 
 
 def _lockstep_log_grid(reader, topics: dict, deser) -> tuple[float, int] | None:
