@@ -2,6 +2,7 @@
 # Idempotent project setup:
 #   1. create .venv/ (python3 -m venv) if missing,
 #   2. pip install the pinned requirements.txt unless a stamp says it is unchanged,
+#      and the ros2 CLI wheels of ../shared/ros2-cli-wheels when that folder exists,
 #   3. colcon build the workspace (src/) into build/ install/ log/ unless nothing changed.
 # Environment: PYTHON (interpreter for the venv, default python3),
 #              FORCE_BUILD=1 (always run colcon build), FORCE_PIP=1 (always run pip).
@@ -34,6 +35,27 @@ if [ "${FORCE_PIP:-0}" = 1 ] || [ "$(cat "$req_stamp" 2>/dev/null || true)" != "
     printf '%s\n' "$req_hash" > "$req_stamp"
 else
     log "requirements unchanged, skipping pip"
+fi
+
+# 2b. the real ros2 CLI and launch (wheels beside the project, not on PyPI; used by the tests
+#     that drive the launch file and executables as a ROS user would). Absent on a user's clone.
+CLI_WHEELS="${FC_ROS2_CLI_WHEELS:-$ROOT/../shared/ros2-cli-wheels}"
+if [ -d "$CLI_WHEELS" ] && ls "$CLI_WHEELS"/*.whl > /dev/null 2>&1; then
+    cli_stamp="$VENV/.ros2cli.sha256"
+    cli_hash="$( { cat "$req_stamp"; sha256sum requirements-ros2cli.txt; \
+        ls -l "$CLI_WHEELS"/*.whl; } | sha256sum | cut -d' ' -f1)"
+    if [ "${FORCE_PIP:-0}" = 1 ] || [ "$(cat "$cli_stamp" 2>/dev/null || true)" != "$cli_hash" ]; then
+        log "installing the ros2 CLI wheels from $CLI_WHEELS"
+        if ! { "$VENV/bin/python" -m pip install -q --disable-pip-version-check \
+                    -r requirements-ros2cli.txt \
+                && "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps \
+                    "$CLI_WHEELS"/*.whl; } > "$VENV/pip-ros2cli.log" 2>&1; then
+            cat "$VENV/pip-ros2cli.log" >&2
+            log "pip install of the ros2 CLI wheels FAILED (full output: .venv/pip-ros2cli.log)"
+            exit 1
+        fi
+        printf '%s\n' "$cli_hash" > "$cli_stamp"
+    fi
 fi
 
 # 3. colcon build (symlink install: Python sources are used in place, so only changes
