@@ -168,8 +168,8 @@ def callback_costs(n: int = 100_000) -> dict:
     from rosbags.typesys import Stores, get_typestore
 
     sys.path.insert(0, str(SRC))
-    from formation_control.nodes.recorder import BagRecorder
-    from formation_control.tools.bag_reader import contract_topic
+    from formation_control.bag.topics import contract_topic
+    from formation_control.bag.writer import BagRecorder
 
     raw = b"\x00\x01\x00\x00" + bytes(728)  # an Odometry-sized CDR payload
     tmp = Path(tempfile.mkdtemp(prefix="bench_cb_"))

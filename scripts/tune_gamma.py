@@ -30,7 +30,7 @@ import numpy as np
 def regressor_gram(scenario, rate: float, t_from: float, t_to: float) -> np.ndarray:
     """``E[ρᵀ K_Z⁻¹ ρ]`` over ``[t_from, t_to]`` of a sampled run without adaptation."""
     from formation_control.core import model
-    from formation_control.core.simulation import RobotGroup
+    from formation_control.core.group import RobotGroup
 
     graph = scenario.graph
     group = RobotGroup(scenario, list(range(scenario.n_robots)))

@@ -14,12 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_control.tools.bag_reader import (
-    BagError,
+from formation_control.bag.reader import BagError, read_run
+from formation_control.bag.topics import (
     contract_topic,
     make_qos,
     qos_yaml,
-    read_run,
     required_topics,
     scenario_topics,
 )
@@ -107,7 +106,7 @@ def _write_run(
     schedule='{"duration": 1.0}',
 ):
     """A synthetic run written with BagRecorder; returns the expected arrays."""
-    from formation_control.nodes.recorder import BagRecorder
+    from formation_control.bag.writer import BagRecorder
 
     rng = np.random.default_rng(seed)
     expected = {}
@@ -230,14 +229,14 @@ def test_bag_metadata_is_jazzy_v9_with_qos(ts, tmp_path):
 
 
 def test_bag_recorder_refuses_existing_output(tmp_path):
-    from formation_control.nodes.recorder import BagRecorder, RecorderError
+    from formation_control.bag.writer import BagRecorder, RecorderError
 
     with pytest.raises(RecorderError, match="exists already"):
         BagRecorder(tmp_path)
 
 
 def test_topics_from_scenario(tmp_path):
-    from formation_control.nodes.recorder import RecorderError, topics_from_scenario
+    from formation_control.bag.writer import RecorderError, topics_from_scenario
 
     sc = tmp_path / "s.yaml"
     sc.write_text(
@@ -285,7 +284,7 @@ def test_read_run_missing_topic(ts, tmp_path):
 
 
 def test_read_run_empty_required_topic(ts, tmp_path):
-    from formation_control.nodes.recorder import BagRecorder
+    from formation_control.bag.writer import BagRecorder
 
     bag = tmp_path / "run"
     with BagRecorder(bag) as rec:
@@ -296,7 +295,7 @@ def test_read_run_empty_required_topic(ts, tmp_path):
 
 
 def test_read_run_unclosed_bag(ts, tmp_path):
-    from formation_control.nodes.recorder import BagRecorder
+    from formation_control.bag.writer import BagRecorder
 
     bag = tmp_path / "run"
     rec = BagRecorder(bag)
@@ -308,10 +307,10 @@ def test_read_run_unclosed_bag(ts, tmp_path):
 
 
 def test_string_data_parser(ts):
-    from formation_control.nodes.recorder import _string_data
+    from formation_control.bag.cdr import cdr_string
 
     for text in ("finished", "", "adaptation"):
-        assert _string_data(_string(ts, text)) == text
+        assert cdr_string(_string(ts, text)) == text
 
 
 # --------------------------------------------------------------------------- DDS tests
@@ -350,7 +349,8 @@ def test_recorder_node_counts_match(ros_env, tmp_path):
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from formation_control.nodes.recorder import RecorderNode, make_executor
+    from formation_control.nodes.common import make_executor
+    from formation_control.nodes.recorder import RecorderNode
 
     K = 500
     topics = ["/robot_1/odom", "/robot_1/control"]
@@ -541,7 +541,8 @@ def test_recorder_node_sim_time_log_time(ros_env, tmp_path, record_clock):
     from rosbags.rosbag2 import Reader
     from rosgraph_msgs.msg import Clock
 
-    from formation_control.nodes.recorder import RecorderNode, make_executor
+    from formation_control.nodes.common import make_executor
+    from formation_control.nodes.recorder import RecorderNode
 
     out = tmp_path / "bag"
     rec = RecorderNode(

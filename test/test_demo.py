@@ -218,8 +218,8 @@ def test_lockstep_full_duration(lockstep_run, tmp_path):
 def test_bag_counts_match_published(lockstep_run):
     out, proc = lockstep_run
     assert proc.returncode == 0, _fail_msg(proc, out)
+    from formation_control.bag.reader import read_run
     from formation_control.core.scenario import load_scenario
-    from formation_control.tools.bag_reader import read_run
 
     sc = load_scenario(SCENARIO)
     run = read_run(out / "bag")

@@ -179,8 +179,9 @@ def test_malformed_messages_dropped(run):
     from geometry_msgs.msg import WrenchStamped
     from nav_msgs.msg import Odometry
 
+    from formation_control.contract.topics import QOS_DATA
     from formation_control.nodes import conversions as cv
-    from formation_control.nodes.common import QOS_DATA, QOS_DIST, make_executor
+    from formation_control.nodes.common import make_executor, qos_profile
 
     sc, nodes, _, _ = run
     plant, ctrl = nodes["robot_1/plant"], nodes["robot_1/controller"]
@@ -195,9 +196,10 @@ def test_malformed_messages_dropped(run):
     try:
         # an edge whose negative end is robot_1 reaches its controller over DDS
         l_in = next(l for l, sign in sc.graph.incident_edges(0) if sign < 0)
-        p_odom = probe.create_publisher(Odometry, "/robot_1/odom", QOS_DATA)
-        p_edge = probe.create_publisher(Odometry, f"/formation/edge_{l_in + 1}", QOS_DATA)
-        p_d = probe.create_publisher(WrenchStamped, "/robot_1/disturbance", QOS_DIST)
+        qos = qos_profile(QOS_DATA)
+        p_odom = probe.create_publisher(Odometry, "/robot_1/odom", qos)
+        p_edge = probe.create_publisher(Odometry, f"/formation/edge_{l_in + 1}", qos)
+        p_d = probe.create_publisher(WrenchStamped, "/robot_1/disturbance", qos)
         pubs = (p_odom, p_edge, p_d)
         deadline = time.monotonic() + 5.0
         while min(p.get_subscription_count() for p in pubs) < 1 and time.monotonic() < deadline:

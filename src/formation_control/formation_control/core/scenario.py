@@ -21,8 +21,16 @@ import yaml
 from .exosystem import ExosystemError, check_assumptions, phi_matrix
 from .graph import Graph, GraphError
 from .parametrization import Parametrization, make_parametrization
+from .sampling import log_every
 
-__all__ = ["Scenario", "RobotSpec", "Schedule", "ScenarioError", "load_scenario", "parse_scenario"]
+__all__ = [
+    "Scenario",
+    "RobotSpec",
+    "ScenarioSchedule",
+    "ScenarioError",
+    "load_scenario",
+    "parse_scenario",
+]
 
 SCHEMA = "formation_control/scenario/v1"
 
@@ -82,7 +90,10 @@ class RobotSpec:
 
 
 @dataclass
-class Schedule:
+class ScenarioSchedule:
+    """The scenario's event times [s] (``schedule:``); a run announces its own
+    :class:`formation_control.contract.Schedule` from them."""
+
     mismatch_time: float
     adaptation_time: float
     duration: float
@@ -98,7 +109,7 @@ class Scenario:
     parametrization: str
     rate: float
     log_rate: float
-    schedule: Schedule
+    schedule: ScenarioSchedule
     rtol: float
     atol: float
     path: str = ""
@@ -429,6 +440,10 @@ def parse_scenario(doc: Any, source: str = "<scenario>") -> Scenario:
     log_rate = _positive(
         _num(sim.get("log_rate", 100.0), "simulation.log_rate"), "simulation.log_rate"
     )
+    try:
+        log_every(rate, log_rate)
+    except ValueError as err:
+        raise ScenarioError(f"simulation.log_rate: controller.{err}") from None
     rtol = _positive(_num(sim.get("rtol", 1e-9), "simulation.rtol"), "simulation.rtol")
     atol = _positive(_num(sim.get("atol", 1e-12), "simulation.atol"), "simulation.atol")
     name = doc.get("name", Path(source).stem)
@@ -441,7 +456,7 @@ def parse_scenario(doc: Any, source: str = "<scenario>") -> Scenario:
         parametrization=kind,
         rate=rate,
         log_rate=log_rate,
-        schedule=Schedule(t_mis, t_ada, duration),
+        schedule=ScenarioSchedule(t_mis, t_ada, duration),
         rtol=rtol,
         atol=atol,
         path=source,

@@ -6,14 +6,14 @@
 * ``sampled``: the discrete-time scheme the ROS nodes run (docs/design.md):
   controller at ``rate`` with zero-order hold on ``u``, one RK4 step of the
   plant per sample with the disturbance interpolated between the exosystem's
-  samples, exact exosystem transition.  :class:`RobotGroup` is what the ROS
-  robot node instantiates for its single robot, so both call the same code.
+  samples, exact exosystem transition.  The step functions are those of
+  :class:`~.group.RobotGroup`, which the ROS nodes instantiate for one robot, so
+  both call the same code.
 """
 
 from __future__ import annotations
 
 import math
-import sys
 import time as _time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -22,114 +22,33 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from . import model
-from .controller import Controller, ControllerState, error_variables
-from .exosystem import phi_matrix, transition
+from .controller import ControllerState, error_variables
+from .group import RobotGroup, group_robots
+from .sampling import log_every, step_index
 from .scenario import Scenario
 
 _METHOD = "DOP853"  # adaptive Runge-Kutta 8(5,3); fewest right-hand sides here
 
-__all__ = ["RobotGroup", "Result", "simulate", "fleet_norms", "phase_flags", "step_index"]
+__all__ = [
+    "RobotGroup",
+    "Result",
+    "simulate",
+    "simulate_sampled",
+    "simulate_continuous",
+    "fleet_norms",
+    "phase_flags",
+    "step_index",
+    "EdgeMeasurements",
+    "odometry_yaw",
+]
 
-
-def step_index(t: float, rate: float) -> int:
-    """The sample ``k`` at which an event at time ``t`` takes effect: ``round(t·rate)``."""
-    return int(round(t * rate))
+_groups = group_robots  # the reference's grouping of the fleet (test_kernel.py uses it)
 
 
 def phase_flags(k: int, scenario: Scenario, rate: float) -> tuple[bool, bool]:
     """``(mismatched, adaptation)`` in force during sample interval ``k``."""
     sch = scenario.schedule
     return k >= step_index(sch.mismatch_time, rate), k >= step_index(sch.adaptation_time, rate)
-
-
-class RobotGroup:
-    """Constant data and step functions for a group of robots with equal shapes.
-
-    ``indices`` are the robots' positions in ``scenario.robots``.  The ROS
-    robot node builds a group of one.
-    """
-
-    def __init__(self, scenario: Scenario, indices: list[int]):
-        self.indices = np.asarray(indices, dtype=int)
-        specs = [scenario.robots[i] for i in indices]
-        self.specs = specs
-        self.names = [s.name for s in specs]
-        self.n = len(specs)
-        self.m = specs[0].dim
-        self.p = specs[0].parametrization.size
-        st = np.stack
-        self.d_ac = np.array([s.d_ac for s in specs])
-        self.M0 = st([s.M0 for s in specs])
-        self.Psi = st([s.Psi for s in specs])
-        self.mass = {flag: st([s.true_mass(flag) for s in specs]) for flag in (False, True)}
-        self.Phi = {
-            flag: st([phi_matrix(s.true_frequencies(flag), s.bias) for s in specs])
-            for flag in (False, True)
-        }
-        self.frequency = {
-            flag: st([s.true_frequencies(flag) for s in specs]) for flag in (False, True)
-        }
-        params = [s.parametrization for s in specs]
-        self.controller = Controller(
-            M0=self.M0,
-            kappa=np.array([s.inertia_ratio for s in specs]),
-            d_ac=self.d_ac,
-            lambda_z=scenario.lambda_z,
-            H=st([s.H for s in specs]),
-            N=st([s.N for s in specs]),
-            K_Z=st([s.K_Z for s in specs]),
-            Gamma=st([s.Gamma for s in specs]),
-            R0=st([pz.R0 for pz in params]),
-            Ca=st([pz.Ca for pz in params]),
-            Cb=st([pz.Cb for pz in params]),
-            cF=st([pz.cF for pz in params]),
-        )
-        self._E: dict[tuple[bool, float], np.ndarray] = {}
-
-    # ----------------------------------------------------------- initial data
-    def initial_plant(self) -> tuple[np.ndarray, np.ndarray]:
-        return (
-            np.stack([s.initial_pose for s in self.specs]).astype(float),
-            np.stack([s.initial_velocity for s in self.specs]).astype(float),
-        )
-
-    def initial_exosystem(self) -> np.ndarray:
-        return np.stack([s.w0 for s in self.specs]).astype(float)
-
-    def initial_controller(self) -> ControllerState:
-        return self.controller.initial_state(
-            np.stack([s.eta0 for s in self.specs]),
-            np.stack([s.zeta0 for s in self.specs]),
-            np.stack([s.xi_hat0 for s in self.specs]),
-        )
-
-    def true_parameters(self, mismatched: bool) -> np.ndarray:
-        return np.stack([s.true_parameters(mismatched) for s in self.specs])
-
-    # ------------------------------------------------------------- exosystem
-    def disturbance(self, w: np.ndarray) -> np.ndarray:
-        """``d = -Ψ w`` (3) with NOTES.md pin 3; ``w (n, m)`` -> ``(n, 2)``."""
-        return -(self.Psi @ w[:, :, None])[:, :, 0]
-
-    def exosystem_step(self, w: np.ndarray, h: float, mismatched: bool) -> np.ndarray:
-        """Exact ``w(t + h) = exp(Φ^σ h) w(t)``."""
-        key = (mismatched, h)
-        if key not in self._E:
-            self._E[key] = np.stack([transition(P, h) for P in self.Phi[mismatched]])
-        return (self._E[key] @ w[:, :, None])[:, :, 0]
-
-    def prepare(self, h: float) -> None:
-        """Compute the step ``h``'s matrix exponentials (ZOH and exosystem) once."""
-        self.controller.discretization(h)
-        for flag in (False, True):
-            key = (flag, h)
-            if key not in self._E:
-                self._E[key] = np.stack([transition(P, h) for P in self.Phi[flag]])
-
-    # ----------------------------------------------------------------- plant
-    def plant_step(self, q, nu, u, d0, d1, h: float, mismatched: bool):
-        """One sampled plant step (:func:`model.plant_step`) with the true masses."""
-        return model.plant_step(q, nu, u, d0, d1, self.mass[mismatched], h)
 
 
 # --------------------------------------------------------------------- results
@@ -191,51 +110,6 @@ def fleet_norms(scenario: Scenario, q, nu, u, d) -> dict[str, np.ndarray]:
 
 
 # -------------------------------------------------------------------- helpers
-def _groups(scenario: Scenario) -> list[RobotGroup]:
-    keys: dict[tuple[int, int], list[int]] = {}
-    for i, r in enumerate(scenario.robots):
-        keys.setdefault((r.dim, r.parametrization.size), []).append(i)
-    return [RobotGroup(scenario, idx) for idx in keys.values()]
-
-
-class _Progress:
-    """A one-line progress bar on a terminal (nothing when not a TTY)."""
-
-    def __init__(self, total: float, label: str, stream=None, enabled: bool | None = None):
-        self.total, self.label = total, label
-        self.stream = stream or sys.stderr
-        self.enabled = self.stream.isatty() if enabled is None else enabled
-        self.start = _time.perf_counter()
-        self._last = -1
-
-    def __call__(self, t: float) -> None:
-        if not self.enabled:
-            return
-        pct = int(100 * min(t / self.total, 1.0)) if self.total > 0 else 100
-        if pct == self._last:
-            return
-        self._last = pct
-        bar = "#" * (pct // 4) + "." * (25 - pct // 4)
-        el = _time.perf_counter() - self.start
-        self.stream.write(f"\r{self.label} [{bar}] {pct:3d}%  t={t:6.2f}s  {el:5.1f}s wall")
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
-def _check_rates(scenario: Scenario, rate: float) -> int:
-    ratio = rate / scenario.log_rate
-    every = int(round(ratio))
-    if every < 1 or abs(ratio - every) > 1e-9:
-        raise ValueError(
-            f"rate {rate:g} Hz must be an integer multiple of the log rate {scenario.log_rate:g} Hz"
-        )
-    return every
-
-
 # -------------------------------------------------------------------- sampled
 def odometry_yaw(phi: float) -> float:
     """``φ`` as a receiver of the robot's odometry reads it (quaternion round trip).
@@ -301,10 +175,10 @@ def simulate_sampled(
     rate = float(rate or scenario.rate)
     T = float(duration if duration is not None else scenario.schedule.duration)
     h = 1.0 / rate
-    every = _check_rates(scenario, rate)
+    every = log_every(rate, scenario.log_rate)
     n_steps = int(round(T * rate))
     graph = scenario.graph
-    groups = _groups(scenario)
+    groups = group_robots(scenario)
     single = len(groups) == 1
     n_rob = scenario.n_robots
     q = np.zeros((n_rob, 3))
@@ -410,7 +284,7 @@ def simulate_continuous(
     """Integrate the continuous-time closed loop (2), (3), (23) with DOP853."""
     T = float(duration if duration is not None else scenario.schedule.duration)
     graph = scenario.graph
-    groups = _groups(scenario)
+    groups = group_robots(scenario)
     n_rob = scenario.n_robots
     d_ac = np.array([r.d_ac for r in scenario.robots])
     # state layout: q (N*3) | nu (N*2) | per group: w, eta, zeta, xi (n*m, n*m, n*m, n*p)

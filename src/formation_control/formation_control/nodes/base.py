@@ -10,18 +10,11 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import String
 
+from formation_control.contract.schedule import Schedule
+from formation_control.contract.topics import QOS_LATCHED, TOPIC_PHASE, TOPIC_SCHEDULE
 from formation_control.core.scenario import Scenario
 
-from .common import (
-    QOS_LATCHED,
-    TOPIC_PHASE,
-    TOPIC_SCHEDULE,
-    ConfigError,
-    Schedule,
-    check_mode,
-    load_checked_scenario,
-    resolve_rate,
-)
+from .common import ConfigError, check_mode, load_checked_scenario, qos_profile, resolve_rate
 
 PARAMS = {
     "scenario": ("", "path to the scenario YAML"),
@@ -76,8 +69,9 @@ class FormationNode(Node):
         self._barrier_pubs: list[tuple] = []
         self._barrier_timer = None
         self._warned: dict[str, float] = {}
-        self.create_subscription(String, TOPIC_SCHEDULE, self._on_schedule, QOS_LATCHED)
-        self.create_subscription(String, TOPIC_PHASE, self._on_phase, QOS_LATCHED)
+        latched = qos_profile(QOS_LATCHED)
+        self.create_subscription(String, TOPIC_SCHEDULE, self._on_schedule, latched)
+        self.create_subscription(String, TOPIC_PHASE, self._on_phase, latched)
 
     # ------------------------------------------------------------ schedule/phase
     def _on_schedule(self, msg: String) -> None:

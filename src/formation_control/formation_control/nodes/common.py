@@ -1,180 +1,54 @@
-"""Shared pieces of the formation nodes: topic names, QoS, the schedule, graph counts, main().
+"""Shared pieces of the formation nodes: QoS profiles, parameter checks, process set-up, main().
 
-Topic contract: docs/design.md ("ROS graph").  ``expected_subscribers`` gives,
-from the scenario graph alone, how many subscriptions each contract topic must
-be matched with before step-0 data are published (the start barrier) and
-before the supervisor declares the graph complete.
+The topic contract (names, types, QoS as plain data, ``expected_subscribers``,
+the announced :class:`~formation_control.contract.Schedule`) is
+:mod:`formation_control.contract`; :func:`qos_profile` turns its
+:class:`~formation_control.contract.QosSpec` into rclpy's ``QoSProfile``.
 """
 
 from __future__ import annotations
 
 import gc
-import json
 import os
 import sys
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from formation_control.contract.topics import MODES, QosSpec
 from formation_control.core.scenario import Scenario, ScenarioError, load_scenario
-from formation_control.core.simulation import step_index
 
 __all__ = [
     "ConfigError",
-    "QOS_DATA",
-    "QOS_DIST",
-    "QOS_LATCHED",
-    "QOS_CLOCK",
-    "Schedule",
-    "MODES",
-    "topic_odom",
-    "topic_control",
-    "topic_disturbance",
-    "topic_estimates",
-    "topic_edge",
-    "expected_subscribers",
+    "EXECUTORS",
+    "qos_profile",
+    "load_checked_scenario",
+    "check_mode",
+    "resolve_rate",
     "make_executor",
+    "run_node",
     "run_nodes",
+    "settle_heap",
     "use_fastdds_profile",
     "FASTDDS_PROFILE",
 ]
-
-MODES = ("lockstep", "realtime")
-TOPIC_SCHEDULE = "/formation/schedule"
-TOPIC_PHASE = "/formation/phase"
-
-QOS_DATA = QoSProfile(
-    depth=1000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE
-)
-QOS_DIST = QoSProfile(
-    depth=1000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE
-)
-QOS_LATCHED = QoSProfile(
-    depth=1,
-    history=HistoryPolicy.KEEP_LAST,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-QOS_CLOCK = QoSProfile(
-    depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE
-)
 
 
 class ConfigError(Exception):
     """Bad node configuration; main() prints it as one line and exits non-zero."""
 
 
-def topic_odom(name: str) -> str:
-    return f"/{name}/odom"
-
-
-def topic_control(name: str) -> str:
-    return f"/{name}/control"
-
-
-def topic_disturbance(name: str) -> str:
-    return f"/{name}/disturbance"
-
-
-def topic_estimates(name: str) -> str:
-    return f"/{name}/estimates"
-
-
-def topic_edge(l: int) -> str:
-    """Topic of edge ``l`` (0-based index; topics are 1-based)."""
-    return f"/formation/edge_{l + 1}"
-
-
-# --------------------------------------------------------------------- schedule
-def _read_text(path: str) -> str:
-    try:
-        with open(path, encoding="utf-8") as fh:
-            return fh.read()
-    except OSError:
-        return ""
-
-
-@dataclass
-class Schedule:
-    """What the supervisor announces on /formation/schedule (JSON)."""
-
-    mode: str
-    rate: float
-    log_rate: float
-    duration: float
-    mismatch_time: float
-    adaptation_time: float
-    n_steps: int  # K = round(duration * rate)
-    k_mismatch: int
-    k_adaptation: int
-    log_every: int
-    adaptation: bool = True
-    start_time: float = 0.0  # realtime without use_sim_time: system time of step 0 [s]
-    scenario_path: str = ""
-    scenario_yaml: str = ""  # the scenario file's text, so a bag is self-contained
-
-    @classmethod
-    def from_scenario(cls, sc: Scenario, mode: str, rate: float, duration: float) -> Schedule:
-        ratio = rate / sc.log_rate
-        every = int(round(ratio))
-        if every < 1 or abs(ratio - every) > 1e-9:
-            raise ConfigError(
-                f"rate {rate:g} Hz must be an integer multiple of the log rate {sc.log_rate:g} Hz"
-            )
-        return cls(
-            mode=mode,
-            rate=float(rate),
-            log_rate=float(sc.log_rate),
-            duration=float(duration),
-            mismatch_time=float(sc.schedule.mismatch_time),
-            adaptation_time=float(sc.schedule.adaptation_time),
-            n_steps=int(round(duration * rate)),
-            k_mismatch=step_index(sc.schedule.mismatch_time, rate),
-            k_adaptation=step_index(sc.schedule.adaptation_time, rate),
-            log_every=every,
-            scenario_path=str(sc.path),
-            scenario_yaml=_read_text(sc.path),
+def qos_profile(spec: QosSpec) -> QoSProfile:
+    """rclpy's ``QoSProfile`` of a contract QoS (keep-last ``depth``)."""
+    reliability = ReliabilityPolicy.RELIABLE if spec.reliable else ReliabilityPolicy.BEST_EFFORT
+    if spec.transient_local:
+        return QoSProfile(
+            depth=spec.depth,
+            history=HistoryPolicy.KEEP_LAST,
+            reliability=reliability,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
-
-    def to_json(self) -> str:
-        return json.dumps(asdict(self), sort_keys=True)
-
-    @classmethod
-    def from_json(cls, text: str) -> Schedule | None:
-        try:
-            d = json.loads(text)
-            return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d})
-        except (ValueError, TypeError, KeyError):
-            return None
-
-
-# --------------------------------------------------------------- graph counts
-def odom_readers(sc: Scenario, i: int) -> list[int]:
-    """Robots whose plant reads robot ``i``'s odom (positive ends of its negative edges)."""
-    g = sc.graph
-    return sorted({int(g.positive[l]) for l in range(g.n_edges) if int(g.negative[l]) == i})
-
-
-def expected_subscribers(
-    sc: Scenario, recorder: bool, intra_process: bool = True
-) -> dict[str, int]:
-    """Minimum matched DDS subscriptions per contract topic (``+1`` each with the recorder).
-
-    With ``intra_process`` a robot's own odom and control and the edges it owns
-    reach its other node in-process, so they have one DDS subscriber fewer.
-    """
-    rec = 1 if recorder else 0
-    own = 0 if intra_process else 1
-    out: dict[str, int] = {}
-    for i, r in enumerate(sc.robots):
-        out[topic_odom(r.name)] = own + len(odom_readers(sc, i)) + rec
-        out[topic_control(r.name)] = own + rec
-        out[topic_disturbance(r.name)] = 1 + rec
-        out[topic_estimates(r.name)] = 1 + rec  # supervisor (+ recorder)
-    for l in range(sc.graph.n_edges):
-        out[topic_edge(l)] = 1 + own + rec
-    return out
+    return QoSProfile(depth=spec.depth, history=HistoryPolicy.KEEP_LAST, reliability=reliability)
 
 
 # ------------------------------------------------------------------ parameters
@@ -238,16 +112,24 @@ def settle_heap() -> None:
 
 
 # -------------------------------------------------------------------- executor
-def make_executor():
-    """rclpy's EventsExecutor if available, else a SingleThreadedExecutor."""
-    try:
-        from rclpy.experimental import EventsExecutor
+EXECUTORS = ("events", "single")
 
-        return EventsExecutor()
-    except Exception:  # noqa: BLE001 - not in this rclpy build
-        from rclpy.executors import SingleThreadedExecutor
 
-        return SingleThreadedExecutor()
+def make_executor(kind: str = "events"):
+    """rclpy's EventsExecutor (``kind="events"``, if this rclpy has one), else a
+    SingleThreadedExecutor (also for ``kind="single"``)."""
+    if kind not in EXECUTORS:
+        raise ConfigError(f"executor must be 'events' or 'single', not {kind!r}")
+    if kind == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+
+            return EventsExecutor()
+        except Exception:  # not in this rclpy build
+            pass
+    from rclpy.executors import SingleThreadedExecutor
+
+    return SingleThreadedExecutor()
 
 
 def run_node(prog: str, make_node, args=None) -> int:

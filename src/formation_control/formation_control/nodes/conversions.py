@@ -4,9 +4,10 @@ Every ``*_from_msg`` returns ``None`` when any value is non-finite (or the
 message is otherwise unusable); the caller then logs a throttled warning,
 counts the message as dropped and ignores it.  NaN never enters a node's state.
 
-Stamps carry the integer step ``k`` of the discrete-time scheme:
-``stamp = k / rate`` with the nanoseconds computed as ``round(k * 1e9 / rate)``
-(no accumulated drift), and back ``k = round(t * rate)``.
+Stamps carry the integer step ``k`` of the discrete-time scheme
+(:mod:`formation_control.contract.timing`: ``stamp = k / rate``, back
+``k = round(t · rate)``).  The CDR decoders return named tuples
+(:class:`OdomSample`, :class:`EdgeSample`, :class:`WrenchSample`) of floats.
 
 Yaw is stored as the quaternion ``(0, 0, sin(φ/2), cos(φ/2))`` *without*
 canonicalizing the sign of ``w``, so ``φ = 2·atan2(z, w)`` recovers any
@@ -17,12 +18,16 @@ from __future__ import annotations
 
 import math
 import struct
+from typing import NamedTuple
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from formation_control.bag.cdr import cdr_stamp
+from formation_control.contract.timing import stamp_step, step_stamp
 
 __all__ = [
     "step_to_time",
@@ -36,6 +41,9 @@ __all__ = [
     "estimates_to_msg",
     "estimates_from_msg",
     "ESTIMATES_LABEL",
+    "OdomSample",
+    "EdgeSample",
+    "WrenchSample",
     "OdomCodec",
     "WrenchCodec",
     "odom_from_cdr",
@@ -47,21 +55,43 @@ ESTIMATES_LABEL = "xi_hat@step="
 _isfinite = math.isfinite
 
 
+class OdomSample(NamedTuple):
+    """A robot state at step ``k``: ``q = (x_A, y_A, φ)``, ``nu = (v_f, v_a)``."""
+
+    k: int
+    q: tuple
+    nu: tuple
+
+
+class EdgeSample(NamedTuple):
+    """An edge measurement at step ``k``: ``z = z_l``, ``zdot = ż_l`` (2-tuples)."""
+
+    k: int
+    z: tuple
+    zdot: tuple
+
+
+class WrenchSample(NamedTuple):
+    """A control or disturbance sample at step ``k``: ``value = (force, torque)``."""
+
+    k: int
+    value: tuple
+
+
 # ----------------------------------------------------------------------- stamps
 def step_to_time(k: int, rate: float) -> Time:
-    """``builtin_interfaces/Time`` of step ``k`` (exact nanoseconds ``round(k·1e9/rate)``)."""
-    ns = int(round(int(k) * 1e9 / rate))
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    """``builtin_interfaces/Time`` of step ``k`` (:func:`.contract.timing.step_stamp`)."""
+    sec, nanosec = step_stamp(k, rate)
+    return Time(sec=sec, nanosec=nanosec)
 
 
 def _set_stamp(stamp, k: int, rate: float) -> None:
-    ns = int(round(int(k) * 1e9 / rate))
-    stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
+    stamp.sec, stamp.nanosec = step_stamp(k, rate)
 
 
 def time_to_step(stamp, rate: float) -> int:
     """Step index of a stamp: ``round(t · rate)``."""
-    return int(round((stamp.sec + stamp.nanosec * 1e-9) * rate))
+    return stamp_step(stamp.sec, stamp.nanosec, rate)
 
 
 # ------------------------------------------------------------------------- odom
@@ -207,10 +237,6 @@ def _cdr_prefix(frames: tuple[str, ...]) -> tuple[bytearray, int]:
     return body, len(body)
 
 
-def _ns(k: int, rate: float) -> tuple[int, int]:
-    return divmod(int(round(int(k) * 1e9 / rate)), 1_000_000_000)
-
-
 class OdomCodec:
     """Serializer of nav_msgs/Odometry with fixed frame ids (robot state or edge)."""
 
@@ -225,7 +251,7 @@ class OdomCodec:
     def state(self, k: int, rate: float, q, nu) -> bytes:
         """Robot state: ``q = (x_A, y_A, φ)``, ``nu = (v_f, v_a)`` at step ``k``."""
         buf = bytearray(self._template)
-        _STAMP.pack_into(buf, 4, *_ns(k, rate))
+        _STAMP.pack_into(buf, 4, *step_stamp(k, rate))
         p, t = self._p, self._t
         _D2.pack_into(buf, p, float(q[0]), float(q[1]))
         half = 0.5 * float(q[2])
@@ -237,7 +263,7 @@ class OdomCodec:
     def edge(self, k: int, rate: float, z, zdot) -> bytes:
         """Edge: ``pose.position = z_l``, ``twist.linear = ż_l`` at step ``k``."""
         buf = bytearray(self._template)
-        _STAMP.pack_into(buf, 4, *_ns(k, rate))
+        _STAMP.pack_into(buf, 4, *step_stamp(k, rate))
         _D2.pack_into(buf, self._p, float(z[0]), float(z[1]))
         _D2.pack_into(buf, self._t, float(zdot[0]), float(zdot[1]))
         return bytes(buf)
@@ -253,7 +279,7 @@ class WrenchCodec:
 
     def encode(self, k: int, rate: float, f) -> bytes:
         buf = bytearray(self._template)
-        _STAMP.pack_into(buf, 4, *_ns(k, rate))
+        _STAMP.pack_into(buf, 4, *step_stamp(k, rate))
         _D1.pack_into(buf, self._f, float(f[0]))
         _D1.pack_into(buf, self._f + 40, float(f[1]))
         return bytes(buf)
@@ -263,7 +289,7 @@ def _payload(data: bytes, n_strings: int, n_doubles: int) -> tuple[int, float, i
     """``(stamp_sec, stamp_nanosec, offset of the first double)``; raises on bad data."""
     if data[:2] != b"\x00\x01":
         raise ValueError("not little-endian CDR")
-    sec, nsec = _STAMP.unpack_from(data, 4)
+    sec, nsec = cdr_stamp(data) or (0, 0)  # too short: the length check below fails
     off = 8  # body offset (after the stamp)
     for _ in range(n_strings):
         off += (-off) % 4
@@ -273,10 +299,6 @@ def _payload(data: bytes, n_strings: int, n_doubles: int) -> tuple[int, float, i
     if len(data) < 4 + off + 8 * n_doubles:
         raise ValueError("truncated")
     return sec, nsec, 4 + off
-
-
-def _step(sec: int, nsec: int, rate: float) -> int:
-    return int(round((sec + nsec * 1e-9) * rate))
 
 
 def odom_from_cdr(data: bytes, rate: float):
@@ -293,7 +315,7 @@ def odom_from_cdr(data: bytes, rate: float):
     vals = (x, y, qz, qw, vf, va)
     if not all(map(_isfinite, vals)) or (qz == 0.0 and qw == 0.0):
         return None
-    return _step(sec, nsec, rate), (x, y, 2.0 * math.atan2(qz, qw)), (vf, va)
+    return OdomSample(stamp_step(sec, nsec, rate), (x, y, 2.0 * math.atan2(qz, qw)), (vf, va))
 
 
 def edge_from_cdr(data: bytes, rate: float):
@@ -306,7 +328,7 @@ def edge_from_cdr(data: bytes, rate: float):
         return None
     if not all(map(_isfinite, z + zd)):
         return None
-    return _step(sec, nsec, rate), z, zd
+    return EdgeSample(stamp_step(sec, nsec, rate), z, zd)
 
 
 def wrench_from_cdr(data: bytes, rate: float):
@@ -319,4 +341,4 @@ def wrench_from_cdr(data: bytes, rate: float):
         return None
     if not (_isfinite(a) and _isfinite(b)):
         return None
-    return _step(sec, nsec, rate), (a, b)
+    return WrenchSample(stamp_step(sec, nsec, rate), (a, b))

@@ -21,19 +21,20 @@ import sys
 from geometry_msgs.msg import WrenchStamped
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+from formation_control.contract.timing import step_index
+from formation_control.contract.topics import (
+    QOS_CLOCK,
+    QOS_DATA,
+    TOPIC_CLOCK,
+    expected_subscribers,
+    topic_disturbance,
+)
+from formation_control.core.group import RobotGroup
 from formation_control.core.scenario import Scenario
-from formation_control.core.simulation import RobotGroup
 
 from . import conversions as cv
 from .base import FormationNode
-from .common import (
-    QOS_CLOCK,
-    QOS_DIST,
-    ConfigError,
-    expected_subscribers,
-    run_node,
-    topic_disturbance,
-)
+from .common import ConfigError, qos_profile, run_node
 
 __all__ = ["ExosystemNode", "main"]
 
@@ -57,11 +58,12 @@ class ExosystemNode(FormationNode):
         self.w = [g.initial_exosystem() for g in self.groups]
         exp = expected_subscribers(sc, self.expect_recorder, self.intra_process)
         self.pubs = []
+        qos = qos_profile(QOS_DATA)
         for name in self.names:
-            p = self.create_publisher(WrenchStamped, topic_disturbance(name), QOS_DIST)
+            p = self.create_publisher(WrenchStamped, topic_disturbance(name), qos)
             self.barrier(p, exp[topic_disturbance(name)])
             self.pubs.append(p)
-        self.create_subscription(ClockMsg, "/clock", self._on_clock, QOS_CLOCK)
+        self.create_subscription(ClockMsg, TOPIC_CLOCK, self._on_clock, qos_profile(QOS_CLOCK))
         self.k = 0  # next step to publish
         self.progress = 0
         self._codecs = [cv.WrenchCodec(f"{name}/base_link") for name in self.names]
@@ -101,7 +103,7 @@ class ExosystemNode(FormationNode):
         t = self.get_clock().now().nanoseconds * 1e-9
         if not self.get_parameter("use_sim_time").value:
             t -= getattr(sch, "start_time", 0.0) or 0.0
-        k_now = min(int(round(t * sch.rate)), sch.n_steps)
+        k_now = min(step_index(t, sch.rate), sch.n_steps)
         # advance w exactly to k_now (step by step), publish d(t_k_now) once
         while self.k < k_now:
             k = self.k

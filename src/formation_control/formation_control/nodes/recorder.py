@@ -1,21 +1,20 @@
 """``formation_recorder``: record the formation topics into a rosbag2 (MCAP) bag.
 
 The node subscribes with ``raw=True`` (the callback gets the CDR bytes, nothing
-is deserialized) and hands the bytes straight to ``rosbags.rosbag2.Writer``
-(storage MCAP, bag version 9 as rosbag2 on Jazzy writes it; message
-definitions and RIHS01 hashes from the rosbags Jazzy typestore).
+is deserialized) and hands the bytes straight to the bag writer
+(:class:`formation_control.bag.writer.BagRecorder`, storage MCAP).
 
 Topics, in order of precedence:
 
 * ``scenario`` (path to a scenario YAML): the topics of
-  :func:`formation_control.tools.bag_reader.scenario_topics` for the robot
+  :func:`formation_control.bag.topics.scenario_topics` for the robot
   names of ``robots:`` and the M columns of ``graph: incidence:``;
 * ``topics`` (string array): exactly these;
 * neither: discover — every topic seen in the graph (polled every 0.5 s),
   except ``/rosout``, ``/parameter_events`` and hidden topics.
 
 Types and QoS come from the design table ("ROS graph", see
-:data:`~formation_control.tools.bag_reader.CONTRACT`); a discovered topic
+:data:`formation_control.contract.TOPICS`); a discovered topic
 outside the table gets its type from the graph and a QoS compatible with all
 its publishers (reliable and transient-local only if every publisher offers
 it), like rosbag2's adaptive QoS.
@@ -25,7 +24,7 @@ time when ``use_sim_time`` is true (0 until the first ``/clock`` arrives; the
 latest recorded ``/clock`` message when ``/clock`` is recorded, which is what
 the ROS clock holds too), system time otherwise.  The bag order is therefore
 receipt order; stamped messages keep their ``header.stamp`` which the analysis uses
-(:func:`~formation_control.tools.bag_reader.read_run`), so the analysis does not
+(:func:`formation_control.bag.reader.read_run`), so the analysis does not
 depend on DDS delivery jitter.
 
 Stopping: on ``/formation/phase`` == ``finished`` (if ``stop_on_finished``)
@@ -40,7 +39,6 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
-from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
@@ -52,161 +50,17 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from rosbags.interfaces import Qos
-from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.rosbag2.metadata import parse_qos
-from rosbags.typesys import Stores, get_typestore
 
-from formation_control.tools.bag_reader import (
-    cdr_stamp,
-    contract_topic,
-    make_qos,
-    scenario_topics,
-)
+from formation_control.bag.cdr import cdr_stamp, cdr_string
+from formation_control.bag.topics import contract_topic, make_qos
+from formation_control.bag.writer import BagRecorder, RecorderError, topics_from_scenario
+from formation_control.contract.topics import TOPIC_CLOCK, TOPIC_PHASE
 
-__all__ = ["BagRecorder", "RecorderError", "RecorderNode", "main", "topics_from_scenario"]
+from .common import make_executor, settle_heap, use_fastdds_profile
+
+__all__ = ["RecorderNode", "main"]
 
 EXCLUDED = ("/rosout", "/parameter_events")
-
-
-class RecorderError(Exception):
-    """Bad recorder configuration (one-line message)."""
-
-
-# --------------------------------------------------------------------------- bag writer
-class BagRecorder:
-    """A rosbag2 writer for already-serialized (CDR) messages; no rclpy needed.
-
-    >>> bag = BagRecorder("runs/x")
-    >>> bag.add_topic("/robot_1/odom", "nav_msgs/msg/Odometry", make_qos(100))
-    >>> bag.write("/robot_1/odom", t_ns, cdr_bytes)
-    >>> bag.close()
-
-    ``qos`` of :meth:`add_topic` is a rosbags ``Qos``, a list of them, or the
-    YAML text rosbag2 stores in ``offered_qos_profiles`` (as
-    :func:`~formation_control.tools.bag_reader.qos_yaml` makes it).
-    """
-
-    def __init__(
-        self,
-        path: str | Path,
-        *,
-        storage: str = "mcap",
-        version: int = 9,
-        typestore=None,  # noqa: ANN001
-    ) -> None:
-        self.path = Path(path)
-        if self.path.exists():
-            raise RecorderError(
-                f"output {self.path} exists already; the recorder only creates new bags"
-            )
-        plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}.get(storage)
-        if plugin is None:
-            raise RecorderError(f"unknown storage {storage!r} (mcap or sqlite3)")
-        self.typestore = typestore if typestore is not None else get_typestore(Stores.ROS2_JAZZY)
-        self._writer = Writer(self.path, version=version, storage_plugin=plugin)
-        self._writer.open()
-        self.connections: dict[str, object] = {}
-        self.counts: dict[str, int] = {}
-        self.closed = False
-
-    def add_topic(self, name: str, msgtype: str, qos: Qos | Sequence[Qos] | str | None = None):  # noqa: ANN201
-        """Register a topic (a rosbag2 connection); returns the rosbags Connection."""
-        if name in self.connections:
-            raise RecorderError(f"topic {name} added twice")
-        if qos is None:
-            profiles: list[Qos] = []
-        elif isinstance(qos, str):
-            profiles = parse_qos(qos)
-        elif isinstance(qos, Qos):
-            profiles = [qos]
-        else:
-            profiles = list(qos)
-        try:
-            conn = self._writer.add_connection(
-                name, msgtype, typestore=self.typestore, offered_qos_profiles=profiles
-            )
-        except KeyError:
-            raise RecorderError(
-                f"message type {msgtype} of {name} is not in the Jazzy typestore"
-            ) from None
-        self.connections[name] = conn
-        self.counts[name] = 0
-        return conn
-
-    def writer_for(self, name: str) -> Callable[[int, bytes], None]:
-        """A fast ``write(timestamp_ns, raw)`` bound to one topic (the per-message path)."""
-        conn = self.connections[name]
-        write = self._writer.write
-        counts = self.counts
-
-        def write_one(timestamp_ns: int, raw: bytes) -> None:
-            write(conn, timestamp_ns, raw)
-            counts[name] += 1
-
-        return write_one
-
-    def write(self, name: str, timestamp_ns: int, raw: bytes | memoryview) -> None:
-        """Append one serialized message of topic ``name`` at log time ``timestamp_ns``."""
-        self._writer.write(self.connections[name], int(timestamp_ns), raw)
-        self.counts[name] += 1
-
-    def set_custom_data(self, key: str, value: str) -> None:
-        self._writer.set_custom_data(key, value)
-
-    def close(self) -> None:
-        """Finish the bag (MCAP summary + metadata.yaml); idempotent."""
-        if self.closed:
-            return
-        self.closed = True
-        self._writer.close()
-
-    def __enter__(self) -> BagRecorder:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-# --------------------------------------------------------------------------- scenario
-def topics_from_scenario(path: str | Path) -> list[str]:
-    """Contract topics of a scenario YAML (robot names from ``robots:``, M from the incidence)."""
-    import yaml
-
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise RecorderError(f"cannot read scenario {path}: {exc.strerror or exc}") from None
-    except yaml.YAMLError as exc:
-        raise RecorderError(
-            f"scenario {path} is not valid YAML: {str(exc).splitlines()[0]}"
-        ) from None
-    if not isinstance(data, dict):
-        raise RecorderError(f"scenario {path}: top level is not a mapping")
-    robots = data.get("robots")
-    if not isinstance(robots, list) or not robots:
-        raise RecorderError(f"scenario {path}: 'robots' must be a non-empty list")
-    names = []
-    for k, item in enumerate(robots):
-        name = item.get("name") if isinstance(item, dict) else None
-        if not isinstance(name, str) or not name:
-            raise RecorderError(f"scenario {path}: robots[{k}].name missing")
-        names.append(name)
-    graph = data.get("graph")
-    inc = graph.get("incidence") if isinstance(graph, dict) else None
-    if not isinstance(inc, list) or not inc or not all(isinstance(r, list) for r in inc):
-        raise RecorderError(f"scenario {path}: 'graph.incidence' must be a list of rows")
-    widths = {len(r) for r in inc}
-    if len(widths) != 1:
-        raise RecorderError(f"scenario {path}: 'graph.incidence' rows have different lengths")
-    if len(inc) != len(names):
-        raise RecorderError(
-            f"scenario {path}: 'graph.incidence' has {len(inc)} rows for {len(names)} robots"
-        )
-    return scenario_topics(names, widths.pop())
-
-
-# --------------------------------------------------------------------------- node
 
 
 def _msg_class(msgtype: str):  # noqa: ANN202
@@ -383,7 +237,7 @@ class RecorderNode(Node):
 
     def _make_callback(self, topic: str) -> Callable[[bytes], None]:
         write = self.bag.writer_for(topic)
-        if topic == "/clock":
+        if topic == TOPIC_CLOCK:
 
             def on_clock(raw: bytes) -> None:
                 stamp = cdr_stamp(raw)
@@ -392,7 +246,7 @@ class RecorderNode(Node):
                 write(self._now_ns(), raw)
 
             return on_clock
-        if topic == "/formation/phase":
+        if topic == TOPIC_PHASE:
 
             def on_phase(raw: bytes) -> None:
                 write(self._now_ns(), raw)
@@ -424,7 +278,7 @@ class RecorderNode(Node):
     def _on_phase(self, raw: bytes) -> None:
         if not self.stop_on_finished or self._drain_timer is not None:
             return
-        if _string_data(raw) == "finished":
+        if cdr_string(raw) == "finished":
             self.get_logger().info(f"phase 'finished': stopping in {self.drain_time:.2f} s")
             self._drain_timer = self.create_timer(
                 max(self.drain_time, 1e-3), self._drained, clock=self._steady
@@ -450,36 +304,9 @@ class RecorderNode(Node):
         )
 
 
-def _string_data(raw: bytes) -> str:
-    """``data`` of a CDR std_msgs/String (4-byte encapsulation, uint32 length, chars, NUL)."""
-    if len(raw) < 8:
-        return ""
-    little = raw[1] in (1, 3)
-    n = int.from_bytes(raw[4:8], "little" if little else "big")
-    return raw[8 : 8 + max(n - 1, 0)].decode("utf-8", "replace")
-
-
-def make_executor(kind: str = "events"):  # noqa: ANN201
-    """rclpy's EventsExecutor (``kind="events"``, if available), else a SingleThreadedExecutor."""
-    if kind == "events":
-        try:
-            from rclpy.experimental import EventsExecutor
-
-            return EventsExecutor()
-        except Exception:  # noqa: BLE001 - not in this rclpy build
-            pass
-    elif kind != "single":
-        raise RecorderError(f"parameter 'executor' must be 'events' or 'single', not {kind!r}")
-    from rclpy.executors import SingleThreadedExecutor
-
-    return SingleThreadedExecutor()
-
-
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``formation_recorder``; returns (and exits with) the status."""
     from rclpy.signals import SignalHandlerOptions
-
-    from .common import settle_heap, use_fastdds_profile
 
     use_fastdds_profile()
     # Our own SIGINT/SIGTERM handlers: they only resolve the 'done' future, so spin

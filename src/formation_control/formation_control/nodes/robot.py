@@ -49,28 +49,33 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
-from formation_control.core import kernel
-from formation_control.core.kernel import RobotKernel
-from formation_control.core.scenario import Scenario, ScenarioError
-from formation_control.core.simulation import RobotGroup
-
-from . import conversions as cv
-from .base import FormationNode, declare
-from .common import (
+from formation_control.contract.timing import step_index
+from formation_control.contract.topics import (
     QOS_DATA,
-    QOS_DIST,
-    ConfigError,
-    check_mode,
     expected_subscribers,
-    load_checked_scenario,
-    resolve_rate,
-    run_nodes,
     topic_control,
     topic_disturbance,
     topic_edge,
     topic_estimates,
     topic_odom,
 )
+from formation_control.core import kernel
+from formation_control.core.group import RobotGroup
+from formation_control.core.kernel import RobotKernel
+from formation_control.core.scenario import Scenario, ScenarioError
+
+from . import conversions as cv
+from .base import FormationNode, declare
+from .common import (
+    ConfigError,
+    check_mode,
+    load_checked_scenario,
+    qos_profile,
+    resolve_rate,
+    run_nodes,
+)
+
+QOS = qos_profile(QOS_DATA)
 
 __all__ = ["PlantNode", "ControllerNode", "main", "build_robot"]
 
@@ -135,9 +140,9 @@ class PlantNode(_RobotNode):
         self.owned = [(l, int(g.negative[l])) for l in range(g.n_edges) if int(g.positive[l]) == i]
         self.neighbours = sorted({j for _, j in self.owned})
         self.names = [r.name for r in self.sc.robots]
-        self.pub_odom = self.create_publisher(Odometry, topic_odom(name), QOS_DATA)
+        self.pub_odom = self.create_publisher(Odometry, topic_odom(name), QOS)
         self.pub_edge = {
-            l: self.create_publisher(Odometry, topic_edge(l), QOS_DATA) for l, _ in self.owned
+            l: self.create_publisher(Odometry, topic_edge(l), QOS) for l, _ in self.owned
         }
         self.barrier(self.pub_odom, self.expected[topic_odom(name)])
         for l, p in self.pub_edge.items():
@@ -149,17 +154,17 @@ class PlantNode(_RobotNode):
         }
         if not self.intra_process:
             self.create_subscription(
-                WrenchStamped, topic_control(name), self._on_control, QOS_DATA, raw=True
+                WrenchStamped, topic_control(name), self._on_control, QOS, raw=True
             )
         self.create_subscription(
-            WrenchStamped, topic_disturbance(name), self._on_disturbance, QOS_DIST, raw=True
+            WrenchStamped, topic_disturbance(name), self._on_disturbance, QOS, raw=True
         )
         for j in self.neighbours:
             self.create_subscription(
                 Odometry,
                 topic_odom(self.names[j]),
                 lambda m, j=j: self._on_neighbour(j, m),
-                QOS_DATA,
+                QOS,
                 raw=True,
             )
         q, nu = self.group.initial_plant()
@@ -286,7 +291,7 @@ class PlantNode(_RobotNode):
         sch = self.schedule
         if self.k >= sch.n_steps or self.d_latest is None:
             return
-        k_now = min(int(round(self.now_seconds() * sch.rate)), sch.n_steps)
+        k_now = min(step_index(self.now_seconds(), sch.rate), sch.n_steps)
         # catch up every elapsed step (at most CATCH_UP_S of them per tick): the plant's
         # time follows the wall clock even when this process got no CPU for a while
         n = max(0, min(k_now - self.k, self.max_catch_up))
@@ -352,20 +357,20 @@ class ControllerNode(_RobotNode):
         self.signs = [float(s) for _, s in inc]
         self.z_star = np.asarray(self.graph.z_star)[self.edges].tolist()
         name = robot_id
-        self.pub_u = self.create_publisher(WrenchStamped, topic_control(name), QOS_DATA)
-        self.pub_est = self.create_publisher(Float64MultiArray, topic_estimates(name), QOS_DATA)
+        self.pub_u = self.create_publisher(WrenchStamped, topic_control(name), QOS)
+        self.pub_est = self.create_publisher(Float64MultiArray, topic_estimates(name), QOS)
         self.barrier(self.pub_u, self.expected[topic_control(name)])
         self.barrier(self.pub_est, self.expected[topic_estimates(name)])
         # own odom and owned edges (this robot the positive end) come from the plant
         # in-process with intra_process; the other incident edges always over DDS
         owned = {l for l in self.edges if int(self.graph.positive[l]) == self.i}
         if not self.intra_process:
-            self.create_subscription(Odometry, topic_odom(name), self._on_odom, QOS_DATA, raw=True)
+            self.create_subscription(Odometry, topic_odom(name), self._on_odom, QOS, raw=True)
         for l in self.edges:
             if self.intra_process and l in owned:
                 continue
             self.create_subscription(
-                Odometry, topic_edge(l), lambda m, l=l: self._on_edge(l, m), QOS_DATA, raw=True
+                Odometry, topic_edge(l), lambda m, l=l: self._on_edge(l, m), QOS, raw=True
             )
         self.state = RobotKernel.state_of(self.group.initial_controller())
         self.k = 0
@@ -481,7 +486,7 @@ class ControllerNode(_RobotNode):
             if k < self.k:
                 return
         else:
-            k = min(int(round(now * sch.rate)), sch.n_steps)
+            k = min(step_index(now, sch.rate), sch.n_steps)
         elapsed = max(1, min(k + 1 - self.k, self.max_catch_up)) if self.k > 0 else 1
         for l, x in zip(self.edges, e):
             age = now - x[2] / sch.rate

@@ -10,7 +10,7 @@
 3. ``/clock``: lockstep — sim time = the progress of the slowest robot, seen
    through ``/robot_i/estimates`` (published at the log rate and at the final
    step), published whenever it advances.  Realtime — the wall clock elapsed
-   since the schedule was published, published at the control rate.
+   since the schedule was published, published at the log rate.
 4. Announces ``mismatch`` and ``adaptation`` when the sim time reaches those
    times, ``finished`` when every robot reported the final step (realtime:
    or when the sim time passes the duration), lingers ``linger`` s so the
@@ -28,22 +28,23 @@ import time
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray, String
 
+from formation_control.contract.schedule import Schedule
+from formation_control.contract.timing import step_index
+from formation_control.contract.topics import (
+    QOS_CLOCK,
+    QOS_DATA,
+    QOS_LATCHED,
+    TOPIC_CLOCK,
+    TOPIC_PHASE,
+    TOPIC_SCHEDULE,
+    expected_subscribers,
+    topic_estimates,
+)
 from formation_control.core.scenario import Scenario
 
 from . import conversions as cv
 from .base import FormationNode
-from .common import (
-    QOS_CLOCK,
-    QOS_DATA,
-    QOS_LATCHED,
-    TOPIC_PHASE,
-    TOPIC_SCHEDULE,
-    ConfigError,
-    Schedule,
-    expected_subscribers,
-    run_node,
-    topic_estimates,
-)
+from .common import ConfigError, qos_profile, run_node
 
 __all__ = ["SupervisorNode", "main"]
 
@@ -62,22 +63,26 @@ class SupervisorNode(FormationNode):
         dur = float(self.params["duration"])
         if dur < 0 or dur != dur:
             raise ConfigError(f"parameter 'duration' must be >= 0, not {dur}")
-        self.own_schedule = Schedule.from_scenario(
-            sc, self.mode, self.rate_param, dur or sc.schedule.duration
-        )
+        try:
+            self.own_schedule = Schedule.from_scenario(
+                sc, self.mode, self.rate_param, dur or sc.schedule.duration
+            )
+        except ValueError as exc:  # the rate is off the scenario's log grid
+            raise ConfigError(str(exc)) from None
         self.linger = float(self.params["linger"])
         self.names = [r.name for r in sc.robots]
         self.expected = expected_subscribers(sc, self.expect_recorder, self.intra_process)
-        self.pub_schedule = self.create_publisher(String, TOPIC_SCHEDULE, QOS_LATCHED)
-        self.pub_phase = self.create_publisher(String, TOPIC_PHASE, QOS_LATCHED)
-        self.pub_clock = self.create_publisher(ClockMsg, "/clock", QOS_CLOCK)
+        latched = qos_profile(QOS_LATCHED)
+        self.pub_schedule = self.create_publisher(String, TOPIC_SCHEDULE, latched)
+        self.pub_phase = self.create_publisher(String, TOPIC_PHASE, latched)
+        self.pub_clock = self.create_publisher(ClockMsg, TOPIC_CLOCK, qos_profile(QOS_CLOCK))
         self.progress = {n: -1 for n in self.names}
         for n in self.names:
             self.create_subscription(
                 Float64MultiArray,
                 topic_estimates(n),
                 lambda m, n=n: self._on_estimates(n, m),
-                QOS_DATA,
+                qos_profile(QOS_DATA),
             )
         self.started = False
         self.announced: list[str] = []
@@ -170,7 +175,7 @@ class SupervisorNode(FormationNode):
 
     def _rt_tick(self) -> None:
         sch = self.schedule
-        k = int(round((time.monotonic() - self._wall0) * sch.rate))
+        k = step_index(time.monotonic() - self._wall0, sch.rate)
         self._publish_clock(min(k, sch.n_steps + sch.log_every))
         if k > sch.n_steps + sch.log_every:
             self._announce("finished")

@@ -22,10 +22,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from ..bag.reader import BagError, read_run
+from ..contract.timing import step_indices
 from ..core.outputs import write_outputs
 from ..core.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
 from ..core.simulation import Result
-from .bag_reader import BagError, read_run
 
 __all__ = ["analyze", "result_from_run", "main"]
 
@@ -54,7 +55,7 @@ def scenario_from_run(run: dict) -> Scenario:
 
 
 def _at_steps(t: np.ndarray, values: np.ndarray, steps: np.ndarray, rate: float, what: str):
-    k = np.rint(np.asarray(t) * rate).astype(np.int64)
+    k = step_indices(t, rate)
     index = {int(s): j for j, s in enumerate(k)}
     missing = [int(s) for s in steps if int(s) not in index]
     if missing:

@@ -31,12 +31,14 @@ import json
 import os
 import resource
 import signal
-import struct
 import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from formation_control.bag.cdr import cdr_stamp
+from formation_control.contract.timing import stamp_seconds
 
 from .sim import positive_float
 
@@ -120,6 +122,7 @@ MAX_DOMAIN_ID = 232  # the largest domain id whose RTPS ports fit (ROS 2 docs, F
 
 def _validate(args: argparse.Namespace):
     """Load the scenario and check rate/duration/out; returns the Scenario."""
+    from formation_control.contract.timing import log_every
     from formation_control.core.scenario import ScenarioError, load_scenario
 
     path = args.scenario if args.scenario is not None else default_scenario()
@@ -136,14 +139,10 @@ def _validate(args: argparse.Namespace):
     args.scenario = path.resolve()
     if args.rate is None:
         args.rate = float(scenario.rate)
-    ratio = args.rate / scenario.log_rate
-    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-        raise DemoError(
-            f"argument --rate: {args.rate:g} Hz must be an integer multiple of the scenario's "
-            "log rate "
-            f"{scenario.log_rate:g} Hz",
-            2,
-        )
+    try:
+        log_every(args.rate, scenario.log_rate)
+    except ValueError as exc:
+        raise DemoError(f"argument --rate: {exc} (the scenario's)", 2) from None
     if args.duration is None:
         args.duration = float(scenario.schedule.duration)
     domain = os.environ.get("ROS_DOMAIN_ID", "").strip()
@@ -447,10 +446,9 @@ class Listener:
             self.phases.append(msg.data)
 
     def _on_clock(self, raw: bytes) -> None:
-        # CDR: 4-byte encapsulation header, int32 sec, uint32 nanosec
-        if len(raw) >= 12:
-            sec, nsec = struct.unpack_from("<iI" if raw[1] == 1 else ">iI", raw, 4)
-            self.t = sec + 1e-9 * nsec
+        stamp = cdr_stamp(raw)
+        if stamp is not None:
+            self.t = stamp_seconds(*stamp)
 
     def spin_once(self, timeout: float) -> None:
         try:

@@ -17,7 +17,8 @@ import warnings
 
 from ..core.outputs import write_outputs
 from ..core.scenario import ScenarioError, load_scenario
-from ..core.simulation import _Progress, simulate
+from ..core.simulation import simulate
+from .progress import ProgressBar
 
 
 def positive_float(text: str) -> float:
@@ -69,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"formation_sim: error: {err}", file=sys.stderr)
         return 2
     duration = args.duration or scenario.schedule.duration
-    progress = _Progress(duration, f"formation_sim ({args.time})", enabled=None)
+    progress = ProgressBar(duration, f"formation_sim ({args.time})", enabled=None)
     if args.quiet:
         progress.enabled = False
     try:

@@ -1,10 +1,8 @@
 """Read a formation run recorded as a rosbag2 (MCAP or sqlite3) into numpy arrays.
 
 This module depends on ``rosbags`` and numpy only (no rclpy), so the analysis
-tools can read bags on machines without ROS.  It also holds the topic contract
-of ``docs/design.md`` ("ROS graph" table) in a form both the recorder and the
-reader use: :func:`contract_topic` maps a topic name to its message type and
-the QoS its publisher offers.
+tools can read bags on machines without ROS.  The topics and their types come
+from the contract (:mod:`formation_control.contract`, :mod:`.topics`).
 
 ``read_run(bag)`` returns a dict::
 
@@ -39,119 +37,22 @@ from __future__ import annotations
 import json
 import math
 import re
-import struct
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
-from rosbags.interfaces import (
-    Qos,
-    QosDurability,
-    QosHistory,
-    QosLiveliness,
-    QosReliability,
-    QosTime,
-)
 
-__all__ = [
-    "BagError",
-    "CONTRACT",
-    "cdr_stamp",
-    "contract_topic",
-    "make_qos",
-    "qos_yaml",
-    "read_run",
-    "required_topics",
-    "scenario_topics",
-]
+from formation_control.contract.timing import stamp_seconds
+from formation_control.contract.topics import F64ARRAY, ODOM, STRING, WRENCH
+
+from .cdr import cdr_step
+from .topics import required_topics
+
+__all__ = ["BagError", "read_run"]
 
 
 class BagError(Exception):
     """A bag cannot be read as a formation run (one-line message)."""
-
-
-# --------------------------------------------------------------------------- contract
-ODOM = "nav_msgs/msg/Odometry"
-WRENCH = "geometry_msgs/msg/WrenchStamped"
-F64ARRAY = "std_msgs/msg/Float64MultiArray"
-STRING = "std_msgs/msg/String"
-CLOCK = "rosgraph_msgs/msg/Clock"
-
-#: (regex, message type, history depth, transient_local) per the design table.
-CONTRACT: tuple[tuple[re.Pattern[str], str, int, bool], ...] = (
-    (re.compile(r"^/robot_\w+/odom$"), ODOM, 1000, False),
-    (re.compile(r"^/formation/edge_\d+$"), ODOM, 1000, False),
-    (re.compile(r"^/robot_\w+/control$"), WRENCH, 1000, False),
-    (re.compile(r"^/robot_\w+/disturbance$"), WRENCH, 1000, False),
-    (re.compile(r"^/robot_\w+/estimates$"), F64ARRAY, 1000, False),
-    (re.compile(r"^/formation/schedule$"), STRING, 1, True),
-    (re.compile(r"^/formation/phase$"), STRING, 1, True),
-    (re.compile(r"^/clock$"), CLOCK, 10, False),
-)
-
-# rmw's "infinite" duration as rosbag2 (Jazzy) writes it in metadata.yaml.
-_INFINITE = QosTime(9223372036, 854775807)
-
-
-def make_qos(depth: int, *, reliable: bool = True, transient_local: bool = False) -> Qos:
-    """A rosbags ``Qos`` for a keep-last publisher (what rosbag2 stores as offered QoS)."""
-    return Qos(
-        QosHistory.KEEP_LAST,
-        int(depth),
-        QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
-        QosDurability.TRANSIENT_LOCAL if transient_local else QosDurability.VOLATILE,
-        _INFINITE,
-        _INFINITE,
-        QosLiveliness.AUTOMATIC,
-        _INFINITE,
-        False,
-    )
-
-
-def qos_yaml(profiles: Sequence[Qos]) -> str:
-    """The rosbag2 (bag version 9, Jazzy) YAML text of a list of offered QoS profiles."""
-    from io import StringIO
-
-    from rosbags.rosbag2.metadata import dump_qos_v9
-    from ruamel.yaml import YAML
-
-    yaml = YAML(typ="safe")
-    yaml.default_flow_style = False
-    stream = StringIO()
-    yaml.dump(dump_qos_v9(list(profiles)), stream)
-    return stream.getvalue().strip()
-
-
-def contract_topic(topic: str) -> tuple[str, Qos] | None:
-    """``(msgtype, offered Qos)`` of a contract topic, or None if not in the table."""
-    for pattern, msgtype, depth, transient in CONTRACT:
-        if pattern.match(topic):
-            return msgtype, make_qos(depth, transient_local=transient)
-    return None
-
-
-def _run_topics(robot_names: Iterable[str], n_edges: int) -> list[str]:
-    """Per robot odom, control, disturbance, estimates; every edge 1..M; the phase."""
-    topics: list[str] = []
-    for name in robot_names:
-        topics += [f"/{name}/{t}" for t in ("odom", "control", "disturbance", "estimates")]
-    topics += [f"/formation/edge_{l}" for l in range(1, int(n_edges) + 1)]
-    topics.append("/formation/phase")
-    return topics
-
-
-def scenario_topics(robot_names: Iterable[str], n_edges: int) -> list[str]:
-    """Every topic a run of this scenario publishes (what the recorder records)."""
-    return _run_topics(robot_names, n_edges) + ["/formation/schedule", "/clock"]
-
-
-def required_topics(robot_names: Iterable[str], n_edges: int) -> list[str]:
-    """Topics ``read_run`` needs (with at least one message) to rebuild a run.
-
-    Per robot: odom, control, disturbance, estimates; every edge 1..M; the phase.
-    ``/formation/schedule`` and ``/clock`` are optional.
-    """
-    return _run_topics(robot_names, n_edges)
 
 
 # --------------------------------------------------------------------------- reading
@@ -168,8 +69,8 @@ def _yaw(x: float, y: float, z: float, w: float) -> float:
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
-def _stamp(header) -> float:  # noqa: ANN001
-    return header.stamp.sec + 1e-9 * header.stamp.nanosec
+def _stamp(header) -> float:
+    return stamp_seconds(header.stamp.sec, header.stamp.nanosec)
 
 
 def _open_reader(path: Path):  # noqa: ANN202
@@ -188,26 +89,6 @@ def _open_reader(path: Path):  # noqa: ANN202
 def _one_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[0] if text else type(exc).__name__
-
-
-_STAMP = {1: struct.Struct("<iI"), 0: struct.Struct(">iI")}  # CDR_LE / CDR_BE
-
-
-def cdr_stamp(raw) -> tuple[int, int] | None:
-    """``(sec, nanosec)`` of the leading builtin_interfaces/Time of a CDR message
-    (a Header's stamp, a rosgraph_msgs/Clock) without deserializing it; ``None``
-    if too short."""
-    if len(raw) < 12:
-        return None
-    return _STAMP[raw[1] & 1].unpack_from(raw, 4)
-
-
-def _stamp_step(raw, rate: float) -> int | None:
-    """Step ``k`` of a serialized stamped message (Header first) without deserializing it."""
-    stamp = cdr_stamp(raw)
-    if stamp is None:
-        return None
-    return int(round((stamp[0] + stamp[1] * 1e-9) * rate))
 
 
 def _lockstep_log_grid(reader, topics: dict, deser) -> tuple[float, int] | None:
@@ -282,7 +163,7 @@ def read_run(
         try:
             for conn, timestamp, raw in reader.messages():
                 if grid is not None and conn.topic in stepped:
-                    k = _stamp_step(raw, grid[0])
+                    k = cdr_step(raw, grid[0])
                     if k is not None and k % grid[1]:
                         continue
                 rows[conn.topic].append((timestamp, deser(raw, conn.msgtype)))

@@ -1,0 +1,209 @@
+"""The topic contract of a formation run (docs/design.md, "ROS graph"), as plain data.
+
+Topic names, message type names, the QoS each publisher offers (:class:`QosSpec`,
+which the nodes turn into an rclpy ``QoSProfile`` and the bag writer into the
+rosbag2 offered-QoS record), who publishes each topic and who reads it
+(:data:`TOPICS`), and :func:`expected_subscribers`: how many subscriptions each
+topic of a scenario must be matched with before step-0 data are published (the
+start barrier) and before the supervisor declares the graph complete.  No rclpy.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from formation_control.core.scenario import Scenario
+
+__all__ = [
+    "MODES",
+    "ODOM",
+    "WRENCH",
+    "F64ARRAY",
+    "STRING",
+    "CLOCK",
+    "QosSpec",
+    "QOS_DATA",
+    "QOS_LATCHED",
+    "QOS_CLOCK",
+    "TopicSpec",
+    "TOPICS",
+    "TOPIC_SCHEDULE",
+    "TOPIC_PHASE",
+    "TOPIC_CLOCK",
+    "PHASES",
+    "topic_odom",
+    "topic_control",
+    "topic_disturbance",
+    "topic_estimates",
+    "topic_edge",
+    "topic_spec",
+    "robot_topics",
+    "edge_topics",
+    "odom_readers",
+    "expected_subscribers",
+]
+
+MODES = ("lockstep", "realtime")
+
+# message type names (ROS 2 "pkg/msg/Type")
+ODOM = "nav_msgs/msg/Odometry"
+WRENCH = "geometry_msgs/msg/WrenchStamped"
+F64ARRAY = "std_msgs/msg/Float64MultiArray"
+STRING = "std_msgs/msg/String"
+CLOCK = "rosgraph_msgs/msg/Clock"
+
+TOPIC_SCHEDULE = "/formation/schedule"
+TOPIC_PHASE = "/formation/phase"
+TOPIC_CLOCK = "/clock"
+PHASES = ("nominal", "mismatch", "adaptation", "finished")
+
+
+@dataclass(frozen=True)
+class QosSpec:
+    """A keep-last QoS as plain data: history ``depth``, reliable or best effort,
+    transient-local or volatile."""
+
+    depth: int
+    reliable: bool = True
+    transient_local: bool = False
+
+
+#: every per-step topic: reliable (a lost sample would stall or change a lockstep
+#: run), deep enough for a recorder a second behind at 1 kHz
+QOS_DATA = QosSpec(1000)
+#: the schedule and the phase: a late joiner still gets the latest one
+QOS_LATCHED = QosSpec(1, transient_local=True)
+QOS_CLOCK = QosSpec(10)
+
+
+def topic_odom(name: str) -> str:
+    return f"/{name}/odom"
+
+
+def topic_control(name: str) -> str:
+    return f"/{name}/control"
+
+
+def topic_disturbance(name: str) -> str:
+    return f"/{name}/disturbance"
+
+
+def topic_estimates(name: str) -> str:
+    return f"/{name}/estimates"
+
+
+def topic_edge(l: int) -> str:
+    """Topic of edge ``l`` (0-based index; topics are 1-based)."""
+    return f"/formation/edge_{l + 1}"
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """One row of the design table: name pattern, type, offered QoS, publisher, readers."""
+
+    pattern: re.Pattern[str]
+    msgtype: str
+    qos: QosSpec
+    publisher: str
+    readers: str
+    per_step: bool  # stamped with the step k; one message per step (estimates: per log step)
+
+
+TOPICS: tuple[TopicSpec, ...] = (
+    TopicSpec(
+        re.compile(r"^/robot_\w+/odom$"),
+        ODOM,
+        QOS_DATA,
+        "plant i",
+        "controller i, plants owning an edge with i, recorder",
+        True,
+    ),
+    TopicSpec(
+        re.compile(r"^/formation/edge_\d+$"),
+        ODOM,
+        QOS_DATA,
+        "plant of the edge's positive end",
+        "controllers of both ends, recorder",
+        True,
+    ),
+    TopicSpec(
+        re.compile(r"^/robot_\w+/control$"),
+        WRENCH,
+        QOS_DATA,
+        "controller i",
+        "plant i, recorder",
+        True,
+    ),
+    TopicSpec(
+        re.compile(r"^/robot_\w+/disturbance$"),
+        WRENCH,
+        QOS_DATA,
+        "exosystem",
+        "plant i, recorder",
+        True,
+    ),
+    TopicSpec(
+        re.compile(r"^/robot_\w+/estimates$"),
+        F64ARRAY,
+        QOS_DATA,
+        "controller i (log rate)",
+        "supervisor (progress), recorder",
+        False,
+    ),
+    TopicSpec(
+        re.compile(r"^/formation/schedule$"), STRING, QOS_LATCHED, "supervisor", "everyone", False
+    ),
+    TopicSpec(
+        re.compile(r"^/formation/phase$"), STRING, QOS_LATCHED, "supervisor", "everyone", False
+    ),
+    TopicSpec(
+        re.compile(r"^/clock$"), CLOCK, QOS_CLOCK, "supervisor", "everyone (use_sim_time)", False
+    ),
+)
+
+
+def topic_spec(topic: str) -> TopicSpec | None:
+    """The contract row of ``topic``, or ``None`` if it is not a contract topic."""
+    for spec in TOPICS:
+        if spec.pattern.match(topic):
+            return spec
+    return None
+
+
+def robot_topics(name: str) -> list[str]:
+    """Robot ``name``'s topics: odom, control, disturbance, estimates."""
+    return [topic_odom(name), topic_control(name), topic_disturbance(name), topic_estimates(name)]
+
+
+def edge_topics(n_edges: int) -> list[str]:
+    """``/formation/edge_1`` … ``/formation/edge_M``."""
+    return [topic_edge(l) for l in range(int(n_edges))]
+
+
+# --------------------------------------------------------------- graph counts
+def odom_readers(sc: Scenario, i: int) -> list[int]:
+    """Robots whose plant reads robot ``i``'s odom (positive ends of its negative edges)."""
+    g = sc.graph
+    return sorted({int(g.positive[l]) for l in range(g.n_edges) if int(g.negative[l]) == i})
+
+
+def expected_subscribers(
+    sc: Scenario, recorder: bool, intra_process: bool = True
+) -> dict[str, int]:
+    """Minimum matched DDS subscriptions per contract topic (``+1`` each with the recorder).
+
+    With ``intra_process`` a robot's own odom and control and the edges it owns
+    reach its other node in-process, so they have one DDS subscriber fewer.
+    """
+    rec = 1 if recorder else 0
+    own = 0 if intra_process else 1
+    out: dict[str, int] = {}
+    for i, r in enumerate(sc.robots):
+        out[topic_odom(r.name)] = own + len(odom_readers(sc, i)) + rec
+        out[topic_control(r.name)] = own + rec
+        out[topic_disturbance(r.name)] = 1 + rec
+        out[topic_estimates(r.name)] = 1 + rec  # supervisor (+ recorder)
+    for l in range(sc.graph.n_edges):
+        out[topic_edge(l)] = 1 + own + rec
+    return out
