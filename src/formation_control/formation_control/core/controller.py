@@ -26,7 +26,15 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-__all__ = ["Controller", "ControllerState", "ControlOutput", "error_variables"]
+__all__ = [
+    "Controller",
+    "ControllerOperators",
+    "ControllerState",
+    "ControlOutput",
+    "FusedLayout",
+    "error_scale",
+    "error_variables",
+]
 
 
 def _matvec(At: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -56,9 +64,13 @@ def error_variables(nu, phi, s, sdot, M0, d_ac, lambda_z) -> tuple[np.ndarray, n
     With complex numbers ``s = s₁ + i s₂``: ``G s = (Re, d·Im)(e^{-iφ} s)`` and
     ``Ġ s + G ṡ = (Re, d·Im)(e^{-iφ}(ṡ - i v_a s))``, which is how it is computed.
     """
-    n = nu.shape[0]
-    scale = (lambda_z / M0) * np.stack((np.ones_like(d_ac), d_ac), axis=1)
-    return _error_variables(nu, phi, s, sdot, scale, n)
+    return _error_variables(nu, phi, s, sdot, error_scale(M0, d_ac, lambda_z), nu.shape[0])
+
+
+def error_scale(M0, d_ac, lambda_z) -> np.ndarray:
+    """``λ_z (M⁰)⁻¹ diag(1, d_ac)`` as ``(n, 2)``: ``A(φ) z̃ = scale ⊙ G(φ) s`` in (15)."""
+    d_ac = np.asarray(d_ac, float)
+    return (lambda_z / np.asarray(M0, float)) * np.stack((np.ones_like(d_ac), d_ac), axis=1)
 
 
 def _error_variables(nu, phi, s, sdot, scale, n):
@@ -80,6 +92,78 @@ def _error_variables(nu, phi, s, sdot, scale, n):
 def _gradient(out: ControlOutput) -> np.ndarray:
     """``ρᵀ Z`` ``(n, p)``: ``Z₁ ρ[0, j] + Z₂ ρ[1, j]``."""
     return out.rho[:, 0, :] * out.Z[:, 0:1] + out.rho[:, 1, :] * out.Z[:, 1:2]
+
+
+@dataclass(frozen=True)
+class FusedLayout:
+    """Where each product sits in the fused vectors of :meth:`Controller.output`.
+
+    ``W_Z Z`` = ``(N M⁰ Z | N M¹(Z) | K_Z Z | H N M⁰ Z | H N M¹(Z))``;
+    ``W_ab (a; b)`` = ``(vec ρ without the F₁ part | R₀ a)`` with row ``2j + r``
+    of the first block ``ρ[r, j]``; ``W_in (ū; V̇)`` = ``(N ū | N M¹(V̇))``.
+    """
+
+    m: int
+    p: int
+
+    @property
+    def NM0_Z(self) -> slice:
+        return slice(0, self.m)
+
+    @property
+    def NM1_Z(self) -> slice:
+        return slice(self.m, 2 * self.m)
+
+    @property
+    def KZ_Z(self) -> slice:
+        return slice(2 * self.m, 2 * self.m + 2)
+
+    @property
+    def HNM0_Z(self) -> slice:
+        return slice(2 * self.m + 2, 3 * self.m + 2)
+
+    @property
+    def HNM1_Z(self) -> slice:
+        return slice(3 * self.m + 2, 4 * self.m + 2)
+
+    @property
+    def rho(self) -> slice:
+        return slice(0, 2 * self.p)
+
+    @property
+    def R0_a(self) -> slice:
+        return slice(2 * self.p, 2 * self.p + 2)
+
+    @property
+    def N_ubar(self) -> slice:
+        return slice(0, self.m)
+
+    @property
+    def NM1_Vdot(self) -> slice:
+        return slice(self.m, 2 * self.m)
+
+
+@dataclass(frozen=True)
+class ControllerOperators:
+    """The constant operators of (15)-(17), (23) for a group, as the step functions use them.
+
+    ``scale (n, 2)`` (:func:`error_scale`), ``m1 (n, 2)`` (``M¹(s) = s ⊙ m1``),
+    ``M0 (n, 2)``, ``cF (n, p)``; the fused matrices transposed and contiguous, the
+    operand layout of the column-ordered products (``_matvec``): ``WZt (n, 2, 4m+2)``,
+    ``Wabt (n, 2m, 2p+2)``, ``Wint (n, 4, 2m)``, ``Gammat (n, p, p)``; ``layout``
+    names the slices of the products.  :class:`~.kernel.RobotKernel` is built from
+    row 0 of these arrays.
+    """
+
+    scale: np.ndarray
+    m1: np.ndarray
+    M0: np.ndarray
+    cF: np.ndarray
+    WZt: np.ndarray
+    Wabt: np.ndarray
+    Wint: np.ndarray
+    Gammat: np.ndarray
+    layout: FusedLayout
 
 
 @dataclass
@@ -138,7 +222,6 @@ class Controller:
         p = np.asarray(cF).shape[1]
         self.n, self.m, self.p = n, m, p
         self.m1 = np.stack((np.ones(n), self.kappa), axis=1)  # M¹(s) = s * m1
-        self._ev_scale = (self.lambda_z / self.M0) * np.stack((np.ones(n), self.d_ac), axis=1)
         self.NM0 = self.N * self.M0[:, None, :]
         self.HN = self.H @ self.N
         self.HNM0 = self.HN * self.M0[:, None, :]
@@ -146,16 +229,15 @@ class Controller:
         # row 2j + r is ρ[r, j], so the product is ρᵀ (n, p, 2), contiguous
         Ca = np.asarray(Ca, float).reshape(n, 2 * p, m)
         Cb = np.asarray(Cb, float).reshape(n, 2 * p, m)
-        self._cF = np.asarray(cF, float)
         # fused operators (fewer, larger products per evaluation; same math):
         # W_Z Z = (N M⁰ Z, N M¹(Z), K_Z Z, H N M⁰ Z, H N M¹(Z))
         Nm1 = self.N * self.m1[:, None, :]
-        self._WZ = np.concatenate(
+        WZ = np.concatenate(
             [self.NM0, Nm1, self.K_Z, self.HNM0, self.HN * self.m1[:, None, :]], axis=1
         )
         # W_ab (a; b) = (vec ρ without the F₁ part; R₀ a)
         zeros = np.zeros((n, 2, m))
-        self._Wab = np.concatenate(
+        Wab = np.concatenate(
             [
                 np.concatenate([Ca, Cb], axis=2),
                 np.concatenate([self.R0, zeros], axis=2),
@@ -163,14 +245,20 @@ class Controller:
             axis=1,
         )
         # W_in (ū; V̇) = (N ū, N M¹(V̇))
-        self._Win = np.zeros((n, 2 * m, 4))
-        self._Win[:, :m, :2] = self.N
-        self._Win[:, m:, 2:] = Nm1
-        # operands of _matvec (transposed, contiguous)
-        self._WZt = _transposed(self._WZ)
-        self._Wabt = _transposed(self._Wab)
-        self._Wint = _transposed(self._Win)
-        self._Gammat = _transposed(self.Gamma)
+        Win = np.zeros((n, 2 * m, 4))
+        Win[:, :m, :2] = self.N
+        Win[:, m:, 2:] = Nm1
+        self.operators = ControllerOperators(
+            scale=error_scale(self.M0, self.d_ac, self.lambda_z),
+            m1=self.m1,
+            M0=self.M0,
+            cF=np.asarray(cF, float),
+            WZt=_transposed(WZ),  # operands of _matvec (transposed, contiguous)
+            Wabt=_transposed(Wab),
+            Wint=_transposed(Win),
+            Gammat=_transposed(self.Gamma),
+            layout=FusedLayout(m, p),
+        )
         self._disc: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._disc_t: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -188,25 +276,25 @@ class Controller:
     # ----------------------------------------------------------------- output
     def error_variables(self, nu, phi, s, sdot) -> tuple[np.ndarray, np.ndarray]:
         """``Z`` (15) and ``V̇`` of the group (see :func:`error_variables`)."""
-        return _error_variables(nu, phi, s, sdot, self._ev_scale, self.n)
+        return _error_variables(nu, phi, s, sdot, self.operators.scale, self.n)
 
     def output(self, state: ControllerState, nu, phi, s, sdot) -> ControlOutput:
         """Evaluate (23) for the group; see the module docstring for the formulas."""
-        m, n, p = self.m, self.n, self.p
+        n, p = self.n, self.p
+        op = self.operators
+        L = op.layout
         Z, Vdot = self.error_variables(nu, phi, s, sdot)
-        WZ = _matvec(self._WZt, Z)
-        a = WZ[:, :m] - state.eta
-        b = state.zeta + WZ[:, m : 2 * m]
-        ab = _matvec(self._Wabt, np.concatenate((a, b), axis=1))
+        WZ = _matvec(op.WZt, Z)
+        a = WZ[:, L.NM0_Z] - state.eta
+        b = state.zeta + WZ[:, L.NM1_Z]
+        ab = _matvec(op.Wabt, np.concatenate((a, b), axis=1))
         # ρ = Cₐ a + C_b b + c_F F₁ with F₁ = -M¹(V̇), computed as ρᵀ (n, p, 2)
-        rho_t = (
-            ab[:, : 2 * p].reshape(n, p, 2) - self._cF[:, :, None] * (Vdot * self.m1)[:, None, :]
-        )
-        ubar = -ab[:, 2 * p :] - WZ[:, 2 * m : 2 * m + 2] - _matvec(rho_t, state.xi_hat)
+        rho_t = ab[:, L.rho].reshape(n, p, 2) - op.cF[:, :, None] * (Vdot * self.m1)[:, None, :]
+        ubar = -ab[:, L.R0_a] - WZ[:, L.KZ_Z] - _matvec(rho_t, state.xi_hat)
         u = ubar + self.M0 * Vdot
-        inputs = _matvec(self._Wint, np.concatenate((ubar, Vdot), axis=1))
-        eta_input = inputs[:, :m] - WZ[:, 2 * m + 2 : 3 * m + 2]
-        zeta_input = WZ[:, 3 * m + 2 :] + inputs[:, m:]
+        inputs = _matvec(op.Wint, np.concatenate((ubar, Vdot), axis=1))
+        eta_input = inputs[:, L.N_ubar] - WZ[:, L.HNM0_Z]
+        zeta_input = WZ[:, L.HNM1_Z] + inputs[:, L.NM1_Vdot]
         rho = np.swapaxes(rho_t, 1, 2)
         return ControlOutput(u, ubar, Z, Vdot, rho, eta_input, zeta_input)
 
@@ -219,7 +307,7 @@ class Controller:
         eta_dot = Hx[:, :, 0] + out.eta_input
         zeta_dot = Hx[:, :, 1] + out.zeta_input
         if adaptation:
-            xi_dot = _matvec(self._Gammat, _gradient(out))
+            xi_dot = _matvec(self.operators.Gammat, _gradient(out))
         else:
             xi_dot = np.zeros_like(state.xi_hat)
         return ControllerState(eta_dot, zeta_dot, xi_dot)
@@ -239,7 +327,8 @@ class Controller:
             self._disc[h] = (Ad, Bd)
         return self._disc[h]
 
-    def _discretization_t(self, h: float) -> tuple[np.ndarray, np.ndarray]:
+    def discretization_transposed(self, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(Adᵀ, Bdᵀ)`` of :meth:`discretization`, contiguous (the ``_matvec`` operands)."""
         if h not in self._disc_t:
             Ad, Bd = self.discretization(h)
             self._disc_t[h] = (_transposed(Ad), _transposed(Bd))
@@ -254,11 +343,11 @@ class Controller:
         linear dynamics with the inputs held over the sample; ``ξ̂`` an explicit
         Euler step of ``ξ̂̇ = Γ ρᵀ Z`` (only while adaptation is on).
         """
-        Adt, Bdt = self._discretization_t(h)
+        Adt, Bdt = self.discretization_transposed(h)
         eta = _matvec(Adt, state.eta) + _matvec(Bdt, out.eta_input)
         zeta = _matvec(Adt, state.zeta) + _matvec(Bdt, out.zeta_input)
         if adaptation:
-            xi_hat = state.xi_hat + h * _matvec(self._Gammat, _gradient(out))
+            xi_hat = state.xi_hat + h * _matvec(self.operators.Gammat, _gradient(out))
         else:
             xi_hat = state.xi_hat
         return ControllerState(eta, zeta, xi_hat)

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .simulation import RobotGroup
+    from .group import RobotGroup
 
 __all__ = ["RobotKernel", "KernelState", "KernelOutput", "front_point", "front_velocity"]
 
@@ -85,18 +85,24 @@ class RobotKernel:
         if group.n != 1:
             raise ValueError(f"RobotKernel steps one robot; the group has {group.n}")
         c = group.controller
+        op = c.operators  # the group's public operators, row 0
         self.m, self.p = c.m, c.p
         self.d_ac = float(group.d_ac[0])
         self.mass = {flag: group.mass[flag][0].tolist() for flag in (False, True)}
         self._controller = c
-        self._scale = c._ev_scale[0].tolist()
-        self._m1 = c.m1[0].tolist()
-        self._M0 = c.M0[0].tolist()
-        self._cF = c._cF[0].tolist()
-        self._WZt = c._WZt[0].tolist()
-        self._Wabt = c._Wabt[0].tolist()
-        self._Wint = c._Wint[0].tolist()
-        self._Gammat = c._Gammat[0].tolist()
+        self._scale = op.scale[0].tolist()
+        self._m1 = op.m1[0].tolist()
+        self._M0 = op.M0[0].tolist()
+        self._cF = op.cF[0].tolist()
+        self._WZt = op.WZt[0].tolist()
+        self._Wabt = op.Wabt[0].tolist()
+        self._Wint = op.Wint[0].tolist()
+        self._Gammat = op.Gammat[0].tolist()
+        L = op.layout
+        self._a, self._b, self._kz = L.NM0_Z, L.NM1_Z, L.KZ_Z.start
+        self._heta, self._hzeta = L.HNM0_Z, L.HNM1_Z
+        self._r0a = L.R0_a.start
+        self._nu, self._nv = L.N_ubar, L.NM1_Vdot
         self._disc: dict[float, tuple[list, list]] = {}
 
     # -------------------------------------------------------------- initial data
@@ -156,7 +162,6 @@ class RobotKernel:
 
     def output(self, state: KernelState, nu: Vec, phi: float, s: Vec, sdot: Vec) -> KernelOutput:
         """(15)-(17) and (23) for one robot (:meth:`~.controller.Controller.output`)."""
-        m, p = self.m, self.p
         # Z and V̇ (error_variables)
         c, sn = math.cos(phi), math.sin(phi)
         s1, s2 = s[0], s[1]
@@ -167,17 +172,18 @@ class RobotKernel:
         Z = [nu[0] + sc0 * (c * s1 + sn * s2), nu[1] + sc1 * (c * s2 - sn * s1)]
         Vdot = [-(sc0 * (c * r1 + sn * r2)), -(sc1 * (c * r2 - sn * r1))]
         WZ = _matvec(self._WZt, Z)
-        a = [w - e for w, e in zip(WZ[:m], state.eta)]
-        b = [z + w for z, w in zip(state.zeta, WZ[m : 2 * m])]
+        a = [w - e for w, e in zip(WZ[self._a], state.eta)]
+        b = [z + w for z, w in zip(state.zeta, WZ[self._b])]
         ab = _matvec(self._Wabt, a + b)
         F0, F1 = Vdot[0] * self._m1[0], Vdot[1] * self._m1[1]
         rho_t = [[ab[2 * j] - cf * F0, ab[2 * j + 1] - cf * F1] for j, cf in enumerate(self._cF)]
         rx = _matvec(rho_t, state.xi_hat)
-        ubar = [-ab[2 * p] - WZ[2 * m] - rx[0], -ab[2 * p + 1] - WZ[2 * m + 1] - rx[1]]
+        r0a, kz = self._r0a, self._kz
+        ubar = [-ab[r0a] - WZ[kz] - rx[0], -ab[r0a + 1] - WZ[kz + 1] - rx[1]]
         u = [ubar[0] + self._M0[0] * Vdot[0], ubar[1] + self._M0[1] * Vdot[1]]
         inputs = _matvec(self._Wint, ubar + Vdot)
-        eta_input = [x - w for x, w in zip(inputs[:m], WZ[2 * m + 2 : 3 * m + 2])]
-        zeta_input = [w + x for w, x in zip(WZ[3 * m + 2 :], inputs[m:])]
+        eta_input = [x - w for x, w in zip(inputs[self._nu], WZ[self._heta])]
+        zeta_input = [w + x for w, x in zip(WZ[self._hzeta], inputs[self._nv])]
         return KernelOutput(u, Z, rho_t, eta_input, zeta_input)
 
     def update(
@@ -198,7 +204,7 @@ class RobotKernel:
 
     def _discretization(self, h: float) -> tuple[list, list]:
         if h not in self._disc:
-            Adt, Bdt = self._controller._discretization_t(h)
+            Adt, Bdt = self._controller.discretization_transposed(h)
             self._disc[h] = (Adt[0].tolist(), Bdt[0].tolist())
         return self._disc[h]
 
