@@ -25,6 +25,9 @@ from formation_control.bag.topics import (
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "formation_control"
 
+# DDS tests here, in-process and in children, use the module's own domain (conftest.ros_env)
+pytestmark = pytest.mark.usefixtures("ros_env")
+
 ODOM = "nav_msgs/msg/Odometry"
 WRENCH = "geometry_msgs/msg/WrenchStamped"
 F64 = "std_msgs/msg/Float64MultiArray"
@@ -314,17 +317,9 @@ def test_string_data_parser(ts):
 
 
 # --------------------------------------------------------------------------- DDS tests
-def _domain_id() -> str:
-    """The runner's ROS_DOMAIN_ID (scripts/test.sh sets one per run), else one from the pid."""
-    return os.environ.get("ROS_DOMAIN_ID") or str(100 + os.getpid() % 100)
-
-
 @pytest.fixture
-def ros_env(monkeypatch):
-    """Own DDS domain on localhost only; an rclpy context for this test."""
-    monkeypatch.setenv("ROS_DOMAIN_ID", _domain_id())
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
+def rclpy_ctx(ros_env):
+    """rclpy initialized in the module's own DDS domain (conftest.ros_env) for this test."""
     rclpy = pytest.importorskip("rclpy")
     from rclpy.signals import SignalHandlerOptions
 
@@ -342,8 +337,8 @@ def _spin_until(executor, cond, timeout):
 
 
 @pytest.mark.ros
-def test_recorder_node_counts_match(ros_env, tmp_path):
-    rclpy = ros_env
+def test_recorder_node_counts_match(rclpy_ctx, tmp_path):
+    rclpy = rclpy_ctx
     from geometry_msgs.msg import WrenchStamped
     from nav_msgs.msg import Odometry
     from rclpy.parameter import Parameter
@@ -429,11 +424,9 @@ print('published', flush=True)
 
 
 def _env():
+    """A child's environment: the module's DDS domain (conftest.ros_env) and the sources."""
     env = dict(os.environ)
     env["PYTHONPATH"] = str(SRC) + os.pathsep + env.get("PYTHONPATH", "")
-    env["ROS_DOMAIN_ID"] = _domain_id()
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.pop("ROS_LOCALHOST_ONLY", None)
     return env
 
 
@@ -531,10 +524,10 @@ def test_recorder_bad_parameters(tmp_path, args, message):
 
 @pytest.mark.ros
 @pytest.mark.parametrize("record_clock", [True, False])
-def test_recorder_node_sim_time_log_time(ros_env, tmp_path, record_clock):
+def test_recorder_node_sim_time_log_time(rclpy_ctx, tmp_path, record_clock):
     """With use_sim_time the bag (log) time is the /clock time at receipt (read from the
     recorded /clock messages, or from the node's ROS clock when /clock is not recorded)."""
-    rclpy = ros_env
+    rclpy = rclpy_ctx
     from nav_msgs.msg import Odometry
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile

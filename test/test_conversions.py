@@ -9,11 +9,11 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from geometry_msgs.msg import WrenchStamped  # noqa: E402
-from nav_msgs.msg import Odometry  # noqa: E402
-from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.serialization import deserialize_message, serialize_message
 
-from formation_control.nodes import conversions as cv  # noqa: E402
+from formation_control.nodes import conversions as cv
 
 RATE = 1000.0
 

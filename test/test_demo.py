@@ -1,8 +1,8 @@
 """End-to-end tests of ``formation_demo``: one process per robot, the exosystem, the
 supervisor and the recorder, started by the demo exactly as ``ros2 run`` would.
 
-Every demo run gets its own ``ROS_DOMAIN_ID`` (100..149, from pid + counter) and
-``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.  Tests that need the ROS nodes or the
+The demos run in this module's own DDS domain with localhost-only discovery
+(``conftest.ros_env``, used by every test here).  Tests that need the ROS nodes or the
 analysis skip (with the reason) while those modules are missing.
 """
 
@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import importlib.util
-import itertools
 import json
 import math
 import os
@@ -27,9 +26,10 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "config" / "paper_scenario.yaml"
+pytestmark = pytest.mark.usefixtures("ros_env")
+
 SHORT = 3.0  # s simulated in the lockstep comparison run
 FULL_BUDGET = 400.0  # s wall: the full 40 s variant runs only if predicted below this
-_counter = itertools.count()
 
 NODE_MODULES = ("robot", "exosystem", "supervisor", "recorder")
 
@@ -60,9 +60,8 @@ def _demo_cmd() -> list[str]:
 
 
 def _env(**extra) -> dict:
+    """A demo's environment: the module's DDS domain (conftest.ros_env, used by every test)."""
     env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(100 + (os.getpid() * 7 + next(_counter)) % 50)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["PYTHONUNBUFFERED"] = "1"
     env.update(extra)
     return env
@@ -154,7 +153,7 @@ def _recorder_counts(out: Path) -> dict[str, int]:
 
 # --------------------------------------------------------------------------- fixtures
 @pytest.fixture(scope="module")
-def lockstep_run(tmp_path_factory):
+def lockstep_run(ros_env, tmp_path_factory):
     out = tmp_path_factory.mktemp("demo_lockstep") / "run"
     proc = run_demo("--scenario", SCENARIO, "--mode", "lockstep", "--duration", SHORT, "--out", out)
     return out, proc

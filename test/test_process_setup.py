@@ -19,8 +19,8 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from formation_control.nodes.base import FormationNode  # noqa: E402
-from formation_control.nodes.common import FASTDDS_PROFILE, use_fastdds_profile  # noqa: E402
+from formation_control.nodes.base import FormationNode
+from formation_control.nodes.common import FASTDDS_PROFILE, use_fastdds_profile
 
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "src" / "formation_control"
@@ -129,8 +129,8 @@ def _event_wakeups_per_message(variant: str, domain: int) -> float:
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
-def test_profile_is_loaded_and_keeps_the_event_thread_asleep():
-    domain = 200 + os.getpid() % 30
+def test_profile_is_loaded_and_keeps_the_event_thread_asleep(ros_env):
+    domain = ros_env.domain_id
     default = _event_wakeups_per_message("default", domain)
     profiled = _event_wakeups_per_message("profile", domain)
     assert default > 1.0, default  # two timers re-armed per write

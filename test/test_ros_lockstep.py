@@ -24,20 +24,6 @@ DURATION = float(os.environ.get("FORMATION_TEST_DURATION", "40"))
 
 
 @pytest.fixture(scope="module")
-def ros_env():
-    """A private DDS domain (150-199, from the pid) with localhost-only discovery."""
-    old = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
-    os.environ["ROS_DOMAIN_ID"] = str(150 + os.getpid() % 50)
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    yield dict(os.environ)
-    for k, v in old.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
-
-
-@pytest.fixture(scope="module")
 def run(ros_env):
     import rclpy
 
@@ -153,7 +139,7 @@ def test_controller_subscriptions_from_live_graph(run):
                 f"/formation/edge_{l + 1}" for l, sign in sc.graph.incident_edges(i) if sign < 0
             }
             ctrl = nodes[f"{rb.name}/controller"]
-            assert ctrl.intra_process and ctrl.peer is nodes[f"{rb.name}/plant"]
+            assert ctrl.intra_process and ctrl.link.plant is nodes[f"{rb.name}/plant"]
             need = foreign
             allowed = {f"/{rb.name}/odom"} | incident
             deadline = time.monotonic() + 5.0
@@ -228,7 +214,7 @@ def test_malformed_messages_dropped(run):
     assert np.all(np.isfinite(plant.q)) and np.all(np.isfinite(plant.nu))
     st = ctrl.state
     assert all(np.all(np.isfinite(a)) for a in (st.eta, st.zeta, st.xi_hat))
-    assert all(np.all(np.isfinite(v)) for v in plant.u_buf.values())
+    assert all(np.all(np.isfinite(v)) for v in plant.stepping.u.values())
 
 
 # ------------------------------------------------------------------ (d) bad input
@@ -254,7 +240,7 @@ def test_malformed_messages_dropped(run):
     ],
 )
 def test_bad_input_one_line_error(ros_env, args, words):
-    env = dict(ros_env, PYTHONPATH=str(PKG))
+    env = ros_env.env(PYTHONPATH=str(PKG))
     proc = subprocess.run(
         [sys.executable, "-m", "formation_control.nodes.robot", "--ros-args", *args],
         cwd=ROOT,

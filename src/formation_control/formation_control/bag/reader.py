@@ -25,7 +25,7 @@ from the contract (:mod:`formation_control.contract`, :mod:`.topics`).
 With ``log_steps_only=True`` and a lockstep bag (its ``/formation/schedule``
 says so) the per-step topics keep only the logged steps (``k % log_every ==
 0``), judged from the CDR stamp before a message is deserialized: the analysis
-needs no more, and a 40 s 1 kHz bag reads several times faster.  ``counts``
+needs no more, and most messages are never deserialized.  ``counts``
 still counts every message.
 
 Errors (missing path, corrupt/truncated bag, missing required topic) raise
@@ -73,7 +73,7 @@ def _stamp(header) -> float:
     return stamp_seconds(header.stamp.sec, header.stamp.nanosec)
 
 
-def _open_reader(path: Path):  # noqa: ANN202
+def _open_reader(path: Path):
     from rosbags.rosbag2 import Reader
 
     try:
@@ -102,7 +102,7 @@ def _lockstep_log_grid(reader, topics: dict, deser) -> tuple[float, int] | None:
         if sched.get("mode", "lockstep") != "lockstep":
             return None
         return float(sched["rate"]), int(sched["log_every"])
-    except Exception:  # noqa: BLE001 - no usable schedule: read every message
+    except Exception:  # no usable schedule: read every message
         return None
 
 
@@ -174,7 +174,7 @@ def read_run(
     finally:
         try:
             reader.close()
-        except Exception:  # noqa: BLE001 - closing a broken bag must not mask the real error
+        except Exception:  # closing a broken bag must not mask the real error
             pass
 
     def msgs(topic: str, msgtype: str) -> list:

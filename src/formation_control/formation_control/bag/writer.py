@@ -45,7 +45,7 @@ class BagRecorder:
         *,
         storage: str = "mcap",
         version: int = 9,
-        typestore=None,  # noqa: ANN001
+        typestore=None,
     ) -> None:
         self.path = Path(path)
         if self.path.exists():
@@ -62,7 +62,7 @@ class BagRecorder:
         self.counts: dict[str, int] = {}
         self.closed = False
 
-    def add_topic(self, name: str, msgtype: str, qos: Qos | Sequence[Qos] | str | None = None):  # noqa: ANN201
+    def add_topic(self, name: str, msgtype: str, qos: Qos | Sequence[Qos] | str | None = None):
         """Register a topic (a rosbag2 connection); returns the rosbags Connection."""
         if name in self.connections:
             raise RecorderError(f"topic {name} added twice")

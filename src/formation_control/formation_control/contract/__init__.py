@@ -3,70 +3,7 @@
 :mod:`.topics` (topic names, message types, QoS, publishers and readers,
 ``expected_subscribers``), :mod:`.schedule` (the announced run
 :class:`~.schedule.Schedule`), :mod:`.timing` (step <-> stamp).  Used by the nodes,
-the bag package, the tools, the launch file and the docs.
+the bag package, the tools, the launch file and the docs.  Import the
+submodules (nothing is imported here, so a reader of the topic table does not
+load the scenario loader).
 """
-
-from .schedule import Schedule
-from .timing import log_every, stamp_step, step_index, step_stamp
-from .topics import (
-    CLOCK,
-    F64ARRAY,
-    MODES,
-    ODOM,
-    PHASES,
-    QOS_CLOCK,
-    QOS_DATA,
-    QOS_LATCHED,
-    STRING,
-    TOPIC_CLOCK,
-    TOPIC_PHASE,
-    TOPIC_SCHEDULE,
-    TOPICS,
-    WRENCH,
-    QosSpec,
-    TopicSpec,
-    edge_topics,
-    expected_subscribers,
-    odom_readers,
-    robot_topics,
-    topic_control,
-    topic_disturbance,
-    topic_edge,
-    topic_estimates,
-    topic_odom,
-    topic_spec,
-)
-
-__all__ = [
-    "Schedule",
-    "log_every",
-    "stamp_step",
-    "step_index",
-    "step_stamp",
-    "MODES",
-    "ODOM",
-    "WRENCH",
-    "F64ARRAY",
-    "STRING",
-    "CLOCK",
-    "QosSpec",
-    "QOS_DATA",
-    "QOS_LATCHED",
-    "QOS_CLOCK",
-    "TopicSpec",
-    "TOPICS",
-    "TOPIC_SCHEDULE",
-    "TOPIC_PHASE",
-    "TOPIC_CLOCK",
-    "PHASES",
-    "topic_odom",
-    "topic_control",
-    "topic_disturbance",
-    "topic_estimates",
-    "topic_edge",
-    "topic_spec",
-    "robot_topics",
-    "edge_topics",
-    "odom_readers",
-    "expected_subscribers",
-]

@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from formation_control.core.scenario import Scenario
+if TYPE_CHECKING:  # pragma: no cover
+    from formation_control.core.scenario import Scenario
 
 __all__ = [
     "MODES",

@@ -1,10 +1,9 @@
 """The step functions of *one* robot on Python floats, bit for bit those of the group code.
 
 A ROS robot process steps one robot: its plant (2) and its controller (23).
-Calling the batched numpy functions with ``n = 1`` costs about 60 µs per step,
-almost all of it numpy's per-call overhead on arrays of two to sixteen numbers.
-:class:`RobotKernel` performs the same floating-point operations, in the same
-order, on Python floats (about 4 times faster), so that
+With ``n = 1`` the batched numpy functions spend their time in numpy's per-call
+overhead on arrays of two to sixteen numbers.  :class:`RobotKernel` performs the
+same floating-point operations, in the same order, on Python floats, so that
 
 * ``RobotKernel(group).plant_step(...)`` == ``model.plant_step`` (RK4 of (2)),
 * ``front_point`` / ``front_velocity`` == ``model.front_point`` (4) /

@@ -119,6 +119,20 @@ class FormationNode(Node):
             self.ready = True
             self.start()
 
+    # -------------------------------------------------------------------- time
+    @property
+    def step_rate(self) -> float:
+        """Rate of the step stamps: the schedule's, or the parameter's before it arrives."""
+        return self.rate_param if self.schedule is None else self.schedule.rate
+
+    def now_seconds(self) -> float:
+        """Run time on this node's ROS clock [s]: sim time, or the system time since
+        the schedule's ``start_time`` (real time without ``use_sim_time``)."""
+        t = self.get_clock().now().nanoseconds * 1e-9
+        if not self.get_parameter("use_sim_time").value and self.schedule is not None:
+            t -= getattr(self.schedule, "start_time", 0.0) or 0.0
+        return t
+
     # --------------------------------------------------------------- overrides
     def on_schedule(self, sch: Schedule) -> None:  # set up step data
         pass
@@ -131,7 +145,7 @@ class FormationNode(Node):
         """A warning at most every ``period`` s per ``key``; ``message`` is built only then.
 
         rclpy's ``throttle_duration_sec`` inspects the caller's frame on every call,
-        even a suppressed one; at 1 kHz that took 68 % of a real-time robot's CPU.
+        even a suppressed one, which is too slow for a per-step path.
         """
         now = time.monotonic()
         if now - self._warned.get(key, -1e18) >= period:

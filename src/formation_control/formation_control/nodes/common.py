@@ -101,10 +101,10 @@ def use_fastdds_profile(env=None) -> str | None:
 def settle_heap() -> None:
     """After start-up: move every object alive now out of the cyclic GC's reach.
 
-    The per-step code allocates many small arrays; with the default thresholds
-    the collector ran every few steps over the ~10^5 objects of rclpy, numpy and
-    scipy (measured: 11 % of a robot process's CPU in ``gc_collect_main``).
-    Freezing them and collecting the young generation less often removes that.
+    The per-step code allocates many small objects; with the default thresholds
+    the collector would run every few steps over the long-lived objects of rclpy,
+    numpy and scipy.  Freezing them and collecting the young generation less
+    often keeps it off the step path (docs/performance.md has the figures).
     """
     gc.collect()
     gc.freeze()
@@ -186,7 +186,7 @@ def run_nodes(prog: str, build, args=None) -> int:
         for n in nodes:
             try:
                 n.destroy_node()
-            except Exception:  # noqa: BLE001
+            except Exception:
                 pass
         if rclpy.ok():
             rclpy.try_shutdown()

@@ -100,10 +100,7 @@ class ExosystemNode(FormationNode):
 
     def _rt_tick(self) -> None:
         sch = self.schedule
-        t = self.get_clock().now().nanoseconds * 1e-9
-        if not self.get_parameter("use_sim_time").value:
-            t -= getattr(sch, "start_time", 0.0) or 0.0
-        k_now = min(step_index(t, sch.rate), sch.n_steps)
+        k_now = min(step_index(self.now_seconds(), sch.rate), sch.n_steps)
         # advance w exactly to k_now (step by step), publish d(t_k_now) once
         while self.k < k_now:
             k = self.k

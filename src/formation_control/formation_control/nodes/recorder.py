@@ -63,7 +63,7 @@ __all__ = ["RecorderNode", "main"]
 EXCLUDED = ("/rosout", "/parameter_events")
 
 
-def _msg_class(msgtype: str):  # noqa: ANN202
+def _msg_class(msgtype: str):
     pkg, sub, name = msgtype.split("/")
     return getattr(importlib.import_module(f"{pkg}.{sub}"), name)
 
@@ -90,7 +90,7 @@ def _rclpy_qos(q: Qos) -> QoSProfile:
 class RecorderNode(Node):
     """Records raw CDR messages into a rosbag2 MCAP bag; see the module docstring."""
 
-    def __init__(self, **kwargs) -> None:  # noqa: ANN003
+    def __init__(self, **kwargs) -> None:
         super().__init__("formation_recorder", **kwargs)
         ro = {"read_only": True}
         self.declare_parameter(
@@ -158,7 +158,7 @@ class RecorderNode(Node):
         self._pending: set[str] = set()
         self._clock = self.get_clock()
         # Log time source: the node's ROS clock.  Without sim time the ROS clock is the
-        # system clock, and time.time_ns() reads it ~40x cheaper than Clock.now().
+        # system clock, which time.time_ns() reads without the rclpy call.
         self._now_ns: Callable[[], int] = time.time_ns
         self._clock_ns: int | None = None  # the latest recorded /clock, in ns
         self._select_clock()
@@ -226,8 +226,8 @@ class RecorderNode(Node):
 
             def sim_ns() -> int:
                 # sim time is the latest /clock: when /clock is recorded, its messages
-                # give it without Clock.now() (≈ 20 % of the recorder's Python time in
-                # a lockstep run, py-spy); before the first one, the ROS clock (0)
+                # give it without a Clock.now() per message; before the first one,
+                # the ROS clock (0)
                 t = self._clock_ns
                 return now().nanoseconds if t is None else t
 
@@ -324,7 +324,7 @@ def main(args: list[str] | None = None) -> int:
         settle_heap()
         executor.add_node(node)
 
-        def on_signal(signum, _frame):  # noqa: ANN001
+        def on_signal(signum, _frame):
             node.request_stop(signal.Signals(signum).name)
             wake = getattr(executor, "wake", None)
             if wake is not None:
@@ -341,14 +341,14 @@ def main(args: list[str] | None = None) -> int:
         )
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception as exc:  # noqa: BLE001 - one line, no traceback
+    except Exception as exc:  # one line, no traceback
         print(f"formation_recorder: error: {type(exc).__name__}: {exc}", file=sys.stderr)
         status = 1
     finally:
         if node is not None:
             try:
                 node.close()
-            except Exception as exc:  # noqa: BLE001
+            except Exception as exc:
                 print(f"formation_recorder: error closing bag: {exc}", file=sys.stderr)
                 status = 1
             node.destroy_node()

@@ -8,14 +8,15 @@ One process per robot (``formation_robot``), the exosystem, the supervisor
 installed package (``<prefix>/lib/formation_control/<exe>``, as ``ros2 run``
 resolves them) in one process group of their own, so a terminal Ctrl-C reaches
 only the demo, which forwards SIGINT to every child, waits up to
-:data:`GRACE` s and SIGKILLs stragglers.  Each child's stdout/stderr go to
+:data:`~.process_group.GRACE` s and SIGKILLs stragglers (:mod:`.process_group`).
+Each child's stdout/stderr go to
 ``DIR/logs/<name>.{out,err}``; the children's pids are printed (``[demo]
 started <name> pid <pid>``) and written to ``DIR/pids.json``.
 ``FORMATION_DEMO_PROFILE=robot_1[,supervisor...]`` runs those children under
 cProfile (``DIR/logs/<name>.prof``).
 
 Progress comes from ``/formation/phase`` and ``/clock`` through a small rclpy
-listener node in this process (a one-line bar on a terminal, plain periodic
+listener node in this process (:mod:`.progress`) (a one-line bar on a terminal, plain periodic
 lines otherwise).  When the supervisor and the recorder have exited, the rest
 is stopped and the analysis (:func:`formation_control.tools.analyze.analyze`)
 writes ``DIR/{timeseries.csv, metrics.json, figure2.png, paths.png}``.
@@ -26,175 +27,36 @@ and its last stderr line) or the analysis failed, 130/143 on SIGINT/SIGTERM.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import resource
 import signal
-import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
-from formation_control.bag.cdr import cdr_stamp
-from formation_control.contract.timing import stamp_seconds
+from .demo_args import DemoError, default_scenario, parse_args, validate
+from .process_group import GRACE, Child, ProcessGroup, executable
+from .progress import Listener, RunProgress
 
-from .sim import positive_float
+__all__ = [
+    "main",
+    "DemoError",
+    "parse_args",
+    "default_scenario",
+    "executable",
+    "GRACE",
+    "Child",
+    "ProcessGroup",
+]
 
-__all__ = ["main", "DemoError", "parse_args", "default_scenario", "executable"]
-
-PKG = "formation_control"
-GRACE = 1.5  # s between the forwarded SIGINT and SIGKILL
 POLL = 0.05  # s, main loop period
 STALL_TIMEOUT = 60.0  # s without sim-time progress (after the first /clock) = stalled
 START_TIMEOUT = 120.0  # s until the first /clock message
 RECORDER_TIMEOUT = 30.0  # s the recorder may keep running after the supervisor exited
 
 
-class DemoError(Exception):
-    """A failure reported as one line (``formation_demo: <message>``)."""
-
-    def __init__(self, message: str, code: int = 1):
-        super().__init__(message)
-        self.code = code
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # noqa: D102 - one line, exit 2, no usage block
-        raise DemoError(message, 2)
-
-
-# ------------------------------------------------------------------ arguments
-def default_scenario() -> Path:
-    """The installed ``share/formation_control/config/paper_scenario.yaml`` (or the repo's)."""
-    try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-
-        try:
-            p = Path(get_package_share_directory(PKG)) / "config" / "paper_scenario.yaml"
-            if p.is_file():
-                return p
-        except PackageNotFoundError:
-            pass
-    except ImportError:
-        pass
-    here = Path(__file__).resolve()
-    for cand in (
-        here.parents[2] / "config",
-        here.parents[3] / "config" if len(here.parents) > 3 else None,
-    ):
-        if cand is not None and (cand / "paper_scenario.yaml").is_file():
-            return cand / "paper_scenario.yaml"
-    return Path("config") / "paper_scenario.yaml"
-
-
-def parse_args(argv=None) -> argparse.Namespace:
-    p = _Parser(prog="formation_demo", description=__doc__.split("\n\n")[0])
-    p.add_argument(
-        "--scenario", type=Path, default=None, help="scenario YAML (default: the paper scenario)"
-    )
-    p.add_argument("--mode", default="lockstep", help="lockstep (deterministic) or realtime")
-    p.add_argument(
-        "--rate", type=positive_float, default=None, help="control rate [Hz] (default: scenario's)"
-    )
-    p.add_argument(
-        "--out", type=Path, default=None, help="output directory (default: runs/<timestamp>/)"
-    )
-    p.add_argument(
-        "--duration",
-        type=positive_float,
-        default=None,
-        help="simulated seconds (default: scenario's)",
-    )
-    p.add_argument("--no-record", action="store_true", help="no recorder, no bag, no analysis")
-    p.add_argument("--quiet", action="store_true", help="no progress output")
-    args = p.parse_args(argv)
-    if args.mode not in ("lockstep", "realtime"):
-        raise DemoError(
-            f"argument --mode: invalid choice {args.mode!r} (choose lockstep or realtime)", 2
-        )
-    return args
-
-
-MAX_DOMAIN_ID = 232  # the largest domain id whose RTPS ports fit (ROS 2 docs, Fast DDS)
-
-
-def _validate(args: argparse.Namespace):
-    """Load the scenario and check rate/duration/out; returns the Scenario."""
-    from formation_control.contract.timing import log_every
-    from formation_control.core.scenario import ScenarioError, load_scenario
-
-    path = args.scenario if args.scenario is not None else default_scenario()
-    path = Path(path).expanduser()
-    if not path.is_file():
-        raise DemoError(f"scenario file {path} does not exist", 2)
-    try:
-        scenario = load_scenario(path)
-    except ScenarioError as exc:
-        raise DemoError(f"bad scenario {path}: {exc}", 2) from None
-    except Exception as exc:  # noqa: BLE001 - unreadable file, YAML error, ...
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise DemoError(f"cannot load scenario {path}: {first}", 2) from None
-    args.scenario = path.resolve()
-    if args.rate is None:
-        args.rate = float(scenario.rate)
-    try:
-        log_every(args.rate, scenario.log_rate)
-    except ValueError as exc:
-        raise DemoError(f"argument --rate: {exc} (the scenario's)", 2) from None
-    if args.duration is None:
-        args.duration = float(scenario.schedule.duration)
-    domain = os.environ.get("ROS_DOMAIN_ID", "").strip()
-    if domain and not (domain.isdigit() and int(domain) <= MAX_DOMAIN_ID):
-        # rcl would start the children anyway; Fast DDS then fails on its port numbers
-        raise DemoError(
-            f"ROS_DOMAIN_ID={domain!r} is not a usable domain id (an integer "
-            f"0-{MAX_DOMAIN_ID}; Fast DDS derives its UDP ports from it)",
-            2,
-        )
-    if args.out is None:
-        args.out = Path.cwd() / "runs" / time.strftime("%Y%m%d-%H%M%S")
-    args.out = Path(args.out).expanduser().resolve()
-    if not args.no_record and (args.out / "bag").exists():
-        raise DemoError(f"output {args.out / 'bag'} exists already; choose another --out", 2)
-    return scenario
-
-
 # ------------------------------------------------------------------ children
-def executable(name: str) -> list[str]:
-    """The command of an installed executable, resolved like ``ros2 run`` does.
-
-    Falls back to ``python -c 'from formation_control.nodes.<m> import main; main()'``
-    when the package is not installed (running from source).
-    """
-    override = os.environ.get("FORMATION_DEMO_LIBEXEC")  # tests: a directory of stand-ins
-    if override:
-        return [str(Path(override) / name)]
-    try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_prefix
-
-        try:
-            exe = Path(get_package_prefix(PKG)) / "lib" / PKG / name
-            if exe.is_file() and os.access(exe, os.X_OK):
-                return [str(exe)]
-        except PackageNotFoundError:
-            pass
-    except ImportError:
-        pass
-    module = {
-        "formation_robot": "robot",
-        "formation_exosystem": "exosystem",
-        "formation_supervisor": "supervisor",
-        "formation_recorder": "recorder",
-    }[name]
-    return [
-        sys.executable,
-        "-c",
-        f"import sys; from formation_control.nodes.{module} import main; sys.exit(main())",
-    ]
-
-
 def _ros_args(params: dict) -> list[str]:
     out = ["--ros-args"]
     for key, value in params.items():
@@ -208,263 +70,6 @@ def _ros_args(params: dict) -> list[str]:
     return out
 
 
-@dataclass
-class Child:
-    name: str
-    cmd: list[str]
-    proc: subprocess.Popen | None = None
-    out_path: Path | None = None
-    err_path: Path | None = None
-    returncode: int | None = None
-    files: list = field(default_factory=list)
-
-    @property
-    def pid(self) -> int:
-        return self.proc.pid if self.proc else -1
-
-    def poll(self) -> int | None:
-        if self.proc is not None and self.returncode is None:
-            self.returncode = self.proc.poll()
-        return self.returncode
-
-    def last_stderr_line(self) -> str:
-        for path in (self.err_path, self.out_path):
-            try:
-                lines = [
-                    ln.strip() for ln in path.read_text(errors="replace").splitlines() if ln.strip()
-                ]
-            except (OSError, AttributeError):
-                continue
-            if lines:
-                return lines[-1]
-        return "(no output)"
-
-
-def _pdeathsig():
-    """Child side (preexec): die with SIGTERM if the demo itself dies (Linux only)."""
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except Exception:  # noqa: BLE001
-        pass
-
-
-def _batch_child():
-    """Child side (preexec) of a lockstep run: :func:`_pdeathsig` and ``SCHED_BATCH``.
-
-    Lockstep processes only wait for each other's data, never for the wall clock;
-    as batch tasks (inherited by Fast DDS's threads) a wake-up does not preempt the
-    process that is computing (measured: ≈ 10-15 % higher real-time factor on two
-    cores, docs/design.md).  Real-time runs keep the default policy.
-    """
-    _pdeathsig()
-    try:
-        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
-    except (AttributeError, OSError):
-        pass
-
-
-class ProcessGroup:
-    """The children, all in one process group (the first child's pid)."""
-
-    def __init__(self, log_dir: Path, batch: bool = False):
-        self.log_dir = log_dir
-        self.children: list[Child] = []
-        self.pgid: int | None = None
-        self.batch = batch  # start the children as SCHED_BATCH tasks (lockstep)
-
-    def start(self, child: Child, env: dict) -> None:
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        child.out_path = self.log_dir / f"{child.name}.out"
-        child.err_path = self.log_dir / f"{child.name}.err"
-        out = open(child.out_path, "wb")  # noqa: SIM115 - closed in close()
-        err = open(child.err_path, "wb")  # noqa: SIM115
-        child.files = [out, err]
-        child.proc = subprocess.Popen(
-            child.cmd,
-            stdin=subprocess.DEVNULL,
-            stdout=out,
-            stderr=err,
-            env=env,
-            process_group=0 if self.pgid is None else self.pgid,
-            preexec_fn=_batch_child if self.batch else _pdeathsig,
-            close_fds=True,
-        )
-        if self.pgid is None:
-            self.pgid = child.proc.pid
-        self.children.append(child)
-
-    def alive(self) -> list[Child]:
-        return [c for c in self.children if c.poll() is None]
-
-    def signal_all(self, sig: int) -> None:
-        if self.pgid is not None:
-            try:
-                os.killpg(self.pgid, sig)
-            except (ProcessLookupError, PermissionError):
-                pass
-        for c in self.alive():  # in case one left the group
-            try:
-                c.proc.send_signal(sig)
-            except ProcessLookupError:
-                pass
-
-    def stop(self, grace: float = GRACE, children: list[Child] | None = None) -> None:
-        """SIGINT (to ``children`` or all), wait up to ``grace`` s, SIGKILL the rest; reap all."""
-        targets = [
-            c for c in (children if children is not None else self.children) if c.poll() is None
-        ]
-        if children is None:
-            if targets:
-                self.signal_all(signal.SIGINT)
-        else:
-            for c in targets:
-                try:
-                    c.proc.send_signal(signal.SIGINT)
-                except ProcessLookupError:
-                    pass
-        deadline = time.monotonic() + grace
-        while time.monotonic() < deadline and any(c.poll() is None for c in targets):
-            time.sleep(0.02)
-        for c in targets:
-            if c.poll() is None:
-                try:
-                    c.proc.kill()
-                except ProcessLookupError:
-                    pass
-        if children is None and self.pgid is not None:
-            try:  # grandchildren, if any
-                os.killpg(self.pgid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
-        for c in targets:
-            try:
-                c.returncode = c.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                pass
-
-    def close(self) -> None:
-        for c in self.children:
-            for f in c.files:
-                try:
-                    f.close()
-                except OSError:
-                    pass
-
-
-# ------------------------------------------------------------------ progress
-class Progress:
-    """One-line bar on a TTY, plain lines every ``period`` s otherwise."""
-
-    def __init__(self, total: float, stream=None, quiet: bool = False, period: float = 2.0):
-        self.total = total
-        self.stream = stream or sys.stdout
-        self.tty = self.stream.isatty()
-        self.quiet = quiet
-        self.period = period
-        self.start = time.monotonic()
-        self._last_print = -1e9
-        self._last_text = ""
-        self._open_line = False
-
-    def update(self, t: float | None, phase: str | None, force: bool = False) -> None:
-        if self.quiet:
-            return
-        now = time.monotonic()
-        wall = now - self.start
-        tt = t if t is not None else 0.0
-        frac = min(tt / self.total, 1.0) if self.total > 0 else 1.0
-        rtf = tt / wall if wall > 0 else 0.0
-        ph = phase or "waiting"
-        if self.tty:
-            if not force and now - self._last_print < 0.1:
-                return
-            width = 30
-            fill = int(round(frac * width))
-            text = (
-                f"\r[{'#' * fill}{'.' * (width - fill)}] {100 * frac:5.1f}%"
-                f"  t={tt:7.3f}/{self.total:g}s"
-                f"  {ph:<10s} wall {wall:6.1f}s  RTF {rtf:5.2f}"
-            )
-            self.stream.write(text)
-            self.stream.flush()
-            self._open_line = True
-        else:
-            if not force and now - self._last_print < self.period:
-                return
-            self.stream.write(
-                f"[demo] t={tt:.3f}/{self.total:g} s ({100 * frac:.0f}%) phase={ph}"
-                f" wall={wall:.1f} s RTF={rtf:.2f}\n"
-            )
-            self.stream.flush()
-        self._last_print = now
-
-    def newline(self) -> None:
-        if self._open_line:
-            self.stream.write("\n")
-            self.stream.flush()
-            self._open_line = False
-
-
-class Listener:
-    """A tiny rclpy node: latest ``/clock`` (raw CDR, not deserialized) and the phase."""
-
-    def __init__(self):
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-        from rclpy.signals import SignalHandlerOptions
-        from rosgraph_msgs.msg import Clock
-        from std_msgs.msg import String
-
-        self._rclpy = rclpy
-        self.context = rclpy.context.Context()
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("formation_demo_monitor", context=self.context)
-        self.t: float | None = None
-        self.phase: str | None = None
-        self.phases: list[str] = []
-        latched = QoSProfile(
-            history=HistoryPolicy.KEEP_LAST,
-            depth=1,
-            reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL,
-        )
-        self.node.create_subscription(String, "/formation/phase", self._on_phase, latched)
-        # best effort, keep-last 1: never back-pressures the supervisor's reliable /clock
-        clock_qos = QoSProfile(
-            history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT
-        )
-        self.node.create_subscription(Clock, "/clock", self._on_clock, clock_qos, raw=True)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-
-    def _on_phase(self, msg) -> None:  # noqa: ANN001
-        self.phase = msg.data
-        if not self.phases or self.phases[-1] != msg.data:
-            self.phases.append(msg.data)
-
-    def _on_clock(self, raw: bytes) -> None:
-        stamp = cdr_stamp(raw)
-        if stamp is not None:
-            self.t = stamp_seconds(*stamp)
-
-    def spin_once(self, timeout: float) -> None:
-        try:
-            self.executor.spin_once(timeout_sec=timeout)
-        except Exception:  # noqa: BLE001 - context shut down
-            time.sleep(timeout)
-
-    def close(self) -> None:
-        try:
-            self.executor.shutdown(timeout_sec=0.5)
-            self.node.destroy_node()
-            self._rclpy.shutdown(context=self.context)
-        except Exception:  # noqa: BLE001
-            pass
-
-
 # ------------------------------------------------------------------ run
 class _Signals:
     def __init__(self):
@@ -475,7 +80,7 @@ class _Signals:
         for sig in (signal.SIGINT, signal.SIGTERM):
             self._old[sig] = signal.signal(sig, self._handler)
 
-    def _handler(self, signum, frame) -> None:  # noqa: ANN001
+    def _handler(self, signum, frame) -> None:
         if self.received is None:
             self.received = signum
 
@@ -551,7 +156,7 @@ def run(args, scenario) -> int:
     sigs = _Signals()
     sigs.install()
     listener = None
-    progress = Progress(args.duration, quiet=args.quiet)
+    progress = RunProgress(args.duration, quiet=args.quiet)
     try:
         _say(
             f"[demo] scenario {args.scenario} ({scenario.n_robots} robots), mode {args.mode}, "
@@ -579,7 +184,7 @@ def run(args, scenario) -> int:
         if not sigs.received:
             try:
                 listener = Listener()
-            except Exception as exc:  # noqa: BLE001 - progress is optional
+            except Exception as exc:  # progress is optional
                 _say(f"[demo] no progress display: {exc}", sys.stderr)
         waited_for = {"supervisor"} | ({"recorder"} if not args.no_record else set())
         started = time.monotonic()
@@ -692,7 +297,7 @@ def _analyze(args, scenario, sigs) -> int:
         result = analyze(bag, args.out, scenario)
     except KeyboardInterrupt:
         return 130
-    except Exception as exc:  # noqa: BLE001 - one line, the bag stays for formation_analyze
+    except Exception as exc:  # one line, the bag stays for formation_analyze
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise DemoError(f"analysis of {bag} failed: {type(exc).__name__}: {first}") from None
     if sigs.received:
@@ -716,7 +321,7 @@ def _headline(out: Path, scenario, result) -> None:
             f"[demo] formation error |z~|: initial {e[0]:.4g}, final {e[-1]:.4g} "
             f"({100 * e[-1] / e[0] if e[0] > 0 else 0:.3g}% of initial), samples {len(e)}"
         )
-    except Exception:  # noqa: BLE001
+    except Exception:
         pass
     try:
         metrics = json.loads((out / "metrics.json").read_text())
@@ -741,7 +346,7 @@ def _headline(out: Path, scenario, result) -> None:
 def main(argv=None) -> int:
     try:
         args = parse_args(argv)
-        scenario = _validate(args)
+        scenario = validate(args)
         return run(args, scenario)
     except DemoError as exc:
         signal.signal(signal.SIGINT, signal.default_int_handler)

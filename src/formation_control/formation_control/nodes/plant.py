@@ -1,0 +1,297 @@
+"""Plant node of one robot: RK4 steps of (2) and the edges whose positive end it is.
+
+``/<robot_id>/plant`` (:class:`PlantNode`) publishes ``/robot_i/odom`` and, for
+every edge l whose positive end is i, ``/formation/edge_l`` with ``z_l = r_i - r_j``
+(eq. (5)) from its own state and robot j's odometry.  How it steps is one of two
+strategies behind the same interface (``on_control``, ``on_disturbance``,
+``on_neighbour``, ``start``):
+
+* :class:`LockstepPlant`: inputs are buffered by the step in their stamps; step k
+  runs once ``u_k``, ``d_k`` and ``d_{k+1}`` are in (bit-compatible with
+  ``simulate_sampled``); edge k goes out once the negative end's odom (k) is in.
+* :class:`RealtimePlant`: a timer at the rate integrates every elapsed step with
+  the latest ``u`` and ``d`` held (zero-order hold) and publishes the tick's last
+  state and edges.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
+
+from formation_control.contract.timing import step_index
+from formation_control.contract.topics import (
+    topic_control,
+    topic_disturbance,
+    topic_edge,
+    topic_odom,
+)
+from formation_control.core import kernel
+from formation_control.core.scenario import Scenario
+
+from . import conversions as cv
+from .conversions import OdomSample, WrenchSample
+from .robot_base import QOS, RobotNode
+
+__all__ = ["PlantNode", "LockstepPlant", "RealtimePlant"]
+
+
+class PendingEdges(NamedTuple):
+    """Lockstep: this robot's front point and velocity at a step, edges still to publish."""
+
+    r: tuple
+    rdot: tuple
+    todo: set
+
+
+class PlantNode(RobotNode):
+    """Plant i: RK4 integration of (2) and the edges whose positive end is i."""
+
+    def __init__(self, robot_id: str, scenario: Scenario | None = None, **kwargs):
+        super().__init__("plant", robot_id, scenario, **kwargs)
+        i, g, name = self.i, self.graph, robot_id
+        self.owned = [(l, int(g.negative[l])) for l in range(g.n_edges) if int(g.positive[l]) == i]
+        self.neighbours = sorted({j for _, j in self.owned})
+        self.names = [r.name for r in self.sc.robots]
+        self.d_ac_all = [float(r.d_ac) for r in self.sc.robots]
+        self.pub_odom = self.create_publisher(Odometry, topic_odom(name), QOS)
+        self.pub_edge = {
+            l: self.create_publisher(Odometry, topic_edge(l), QOS) for l, _ in self.owned
+        }
+        self.barrier(self.pub_odom, self.expected[topic_odom(name)])
+        for l, p in self.pub_edge.items():
+            self.barrier(p, self.expected[topic_edge(l)])
+        # per-step topics travel as serialized CDR (conversions.py, "CDR fast path")
+        self._odom_codec = cv.OdomCodec("world", f"{name}/base_link")
+        self._edge_codec = {
+            l: cv.OdomCodec(f"{self.names[j]}/front", f"{name}/front") for l, j in self.owned
+        }
+        if not self.intra_process:
+            self.create_subscription(
+                WrenchStamped, topic_control(name), self.on_control, QOS, raw=True
+            )
+        self.create_subscription(
+            WrenchStamped, topic_disturbance(name), self.on_disturbance, QOS, raw=True
+        )
+        for j in self.neighbours:
+            self.create_subscription(
+                Odometry,
+                topic_odom(self.names[j]),
+                lambda m, j=j: self.on_neighbour(j, m),
+                QOS,
+                raw=True,
+            )
+        q, nu = self.group.initial_plant()
+        self.q, self.nu = q[0].tolist(), nu[0].tolist()  # (x_A, y_A, φ), (v_f, v_a) at self.k
+        self.k = -1
+        self.stepping = _STEPPING[self.mode](self)
+
+    # --------------------------------------------------------- subscriptions
+    def on_control(self, msg: bytes) -> None:
+        """``/robot_i/control`` (over DDS or in-process)."""
+        got = cv.wrench_from_cdr(msg, self.step_rate)
+        if got is None:
+            self.drop(topic_control(self.robot_id))
+        else:
+            self.stepping.on_control(got)
+
+    def on_disturbance(self, msg: bytes) -> None:
+        got = cv.wrench_from_cdr(msg, self.step_rate)
+        if got is None:
+            self.drop(topic_disturbance(self.robot_id))
+        else:
+            self.stepping.on_disturbance(got)
+
+    def on_neighbour(self, j: int, msg: bytes) -> None:
+        got = cv.odom_from_cdr(msg, self.step_rate)
+        if got is None:
+            self.drop(topic_odom(self.names[j]))
+        else:
+            self.stepping.on_neighbour(j, got)
+
+    def on_schedule(self, sch) -> None:
+        if not isinstance(self.stepping, _STEPPING[sch.mode]):  # the schedule's mode rules
+            self.stepping = _STEPPING[sch.mode](self)
+
+    def start(self) -> None:
+        self.stepping.start()
+
+    # ------------------------------------------------------ shared by both modes
+    def advance(self, u, d0, d1) -> None:
+        """One RK4 step of (2) from step ``k`` with the true masses in force at ``k``."""
+        k = self.k
+        self.q, self.nu = self.kernel.plant_step(
+            self.q, self.nu, u, d0, d1, self.h, mismatched=(k >= self.schedule.k_mismatch)
+        )
+        self.k = k + 1
+
+    def send_state(self, publish: bool = True) -> None:
+        """Odometry at step ``self.k`` to DDS (if ``publish``) and to the own controller."""
+        data = self._odom_codec.state(self.k, self.schedule.rate, self.q, self.nu)
+        if publish:
+            self.pub_odom.publish(data)
+        if self.link is not None:
+            self.link.odom(data)
+
+    def front(self) -> tuple[tuple, tuple]:
+        """This robot's front point (4) and its velocity (7) at step ``self.k``."""
+        return self.kernel.front_point(self.q), self.kernel.front_velocity(self.q, self.nu)
+
+    def send_edge(self, l: int, r, rd, nbr: OdomSample, publish: bool = True) -> None:
+        """Edge ``l`` at step ``self.k``: ``z_l = r_i - r_j``, ``ż_l`` with ``nbr`` j's odom."""
+        dj = self.d_ac_all[int(self.graph.negative[l])]
+        rj = kernel.front_point(nbr.q, dj)
+        rdj = kernel.front_velocity(nbr.q, nbr.nu, dj)
+        z = (r[0] - rj[0], r[1] - rj[1])
+        zd = (rd[0] - rdj[0], rd[1] - rdj[1])
+        data = self._edge_codec[l].edge(self.k, self.schedule.rate, z, zd)
+        if publish:
+            self.pub_edge[l].publish(data)
+        if self.link is not None:
+            self.link.edge(l, data)
+
+
+class LockstepPlant:
+    """Inputs buffered by step; step k runs when ``u_k``, ``d_k`` and ``d_{k+1}`` are in."""
+
+    def __init__(self, plant: PlantNode):
+        self.plant = plant
+        self.u: dict[int, tuple] = {}  # step -> (force, torque)
+        self.d: dict[int, tuple] = {}
+        self.nbr: dict[int, dict[int, OdomSample]] = {j: {} for j in plant.neighbours}
+        self.pending: dict[int, PendingEdges] = {}
+        self.logged_final = False
+
+    def on_control(self, s: WrenchSample) -> None:
+        if s.k >= max(self.plant.k, 0):
+            self.u[s.k] = s.value
+            self.try_step()
+
+    def on_disturbance(self, s: WrenchSample) -> None:
+        if s.k >= max(self.plant.k, 0):
+            self.d[s.k] = s.value
+            self.try_step()
+
+    def on_neighbour(self, j: int, s: OdomSample) -> None:
+        self.nbr[j][s.k] = s
+        self.try_edges(s.k)
+
+    def start(self) -> None:
+        self.publish_state(0)
+        self.try_step()
+
+    def publish_state(self, k: int) -> None:
+        p = self.plant
+        p.k = k
+        p.send_state()
+        if p.owned:
+            r, rd = p.front()
+            self.pending[k] = PendingEdges(r, rd, {l for l, _ in p.owned})
+            self.try_edges(k)
+
+    def try_edges(self, k: int) -> None:
+        entry = self.pending.get(k)
+        if entry is None:
+            return
+        p = self.plant
+        for l, j in p.owned:
+            if l in entry.todo and k in self.nbr[j]:
+                p.send_edge(l, entry.r, entry.rdot, self.nbr[j][k])
+                entry.todo.discard(l)
+        if not entry.todo:
+            del self.pending[k]
+            for j in p.neighbours:
+                self.nbr[j].pop(k, None)
+
+    def try_step(self) -> None:
+        p = self.plant
+        if not p.ready:
+            return
+        sch = p.schedule
+        K, every = sch.n_steps, sch.log_every
+        while p.k < K:
+            k = p.k
+            u = self.u.get(k)
+            d0 = self.d.get(k)
+            d1 = self.d.get(k + 1)
+            if u is None or d0 is None or d1 is None:
+                return
+            if k % every == 0:
+                p.record(k=k, q=tuple(p.q), nu=tuple(p.nu), d=tuple(d0))
+            p.advance(u, d0, d1)
+            del self.u[k], self.d[k]
+            self.publish_state(k + 1)
+        if p.k == K and not self.logged_final and K in self.d:
+            self.logged_final = True
+            if K % every == 0:
+                p.record(k=K, q=tuple(p.q), nu=tuple(p.nu), d=tuple(self.d[K]))
+
+
+class RealtimePlant:
+    """Timer at the rate; every elapsed step integrates with the latest u and d held."""
+
+    def __init__(self, plant: PlantNode):
+        self.plant = plant
+        self.u: tuple = (0.0, 0.0)
+        self.d: tuple | None = None
+        self.nbr: dict[int, OdomSample] = {}  # the latest odom of each neighbour
+        self.timer = None
+
+    def on_control(self, s: WrenchSample) -> None:
+        self.u = s.value
+
+    def on_disturbance(self, s: WrenchSample) -> None:
+        self.d = s.value
+
+    def on_neighbour(self, j: int, s: OdomSample) -> None:
+        self.nbr[j] = s
+
+    def start(self) -> None:
+        p = self.plant
+        p.k = 0
+        self.sense(publish=True)
+        self.timer = p.create_timer(p.h, self.tick)
+
+    def tick(self) -> None:
+        p = self.plant
+        sch = p.schedule
+        if p.k >= sch.n_steps or self.d is None:
+            return
+        k_now = min(step_index(p.now_seconds(), sch.rate), sch.n_steps)
+        # catch up every elapsed step (at most CATCH_UP_S of them per tick): the plant's
+        # time follows the wall clock even when this process got no CPU for a while
+        n = max(0, min(k_now - p.k, p.max_catch_up))
+        if not n:
+            return
+        if p.link is not None:
+            # sense -> compute -> actuate at every elapsed step, with the robot's own
+            # state always fresh and the neighbours' latest (held) data, as on a robot
+            # whose inner loop outruns its network; DDS carries the tick's last state
+            # (u goes out once per tick too: a burst of n reliable writes to a lagging
+            # recorder would block this process on its full writer history)
+            for j in range(n):
+                self.sense(publish=False)
+                p.link.compute(publish=j == n - 1)
+                p.advance(self.u, self.d, self.d)
+            self.sense(publish=True)
+            return
+        for _ in range(n):
+            p.advance(self.u, self.d, self.d)
+        self.sense(publish=True)
+
+    def sense(self, publish: bool) -> None:
+        """Own state and owned edges (latest neighbour data) at step ``plant.k``."""
+        p = self.plant
+        p.send_state(publish)
+        if not p.owned:
+            return
+        r, rd = p.front()
+        for l, j in p.owned:
+            latest = self.nbr.get(j)
+            if latest is not None:
+                p.send_edge(l, r, rd, latest, publish)
+
+
+_STEPPING = {"lockstep": LockstepPlant, "realtime": RealtimePlant}

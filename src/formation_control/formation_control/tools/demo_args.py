@@ -1,0 +1,131 @@
+"""``formation_demo``'s command line: the arguments and their checks, before anything starts.
+
+:func:`parse_args` parses; :func:`validate` loads the scenario and checks the
+rate (on the scenario's log grid), the duration, ``ROS_DOMAIN_ID`` and the
+output directory.  Every problem is a :class:`DemoError` with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+from .sim import positive_float
+
+__all__ = ["DemoError", "MAX_DOMAIN_ID", "default_scenario", "parse_args", "validate"]
+
+PKG = "formation_control"
+
+
+class DemoError(Exception):
+    """A failure reported as one line (``formation_demo: <message>``)."""
+
+    def __init__(self, message: str, code: int = 1):
+        super().__init__(message)
+        self.code = code
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2, no usage block
+        raise DemoError(message, 2)
+
+
+# ------------------------------------------------------------------ arguments
+def default_scenario() -> Path:
+    """The installed ``share/formation_control/config/paper_scenario.yaml`` (or the repo's)."""
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+        try:
+            p = Path(get_package_share_directory(PKG)) / "config" / "paper_scenario.yaml"
+            if p.is_file():
+                return p
+        except PackageNotFoundError:
+            pass
+    except ImportError:
+        pass
+    here = Path(__file__).resolve()
+    for cand in (
+        here.parents[2] / "config",
+        here.parents[3] / "config" if len(here.parents) > 3 else None,
+    ):
+        if cand is not None and (cand / "paper_scenario.yaml").is_file():
+            return cand / "paper_scenario.yaml"
+    return Path("config") / "paper_scenario.yaml"
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = _Parser(
+        prog="formation_demo",
+        description="Run the whole formation as separate ROS 2 processes, record, analyze.",
+    )
+    p.add_argument(
+        "--scenario", type=Path, default=None, help="scenario YAML (default: the paper scenario)"
+    )
+    p.add_argument("--mode", default="lockstep", help="lockstep (deterministic) or realtime")
+    p.add_argument(
+        "--rate", type=positive_float, default=None, help="control rate [Hz] (default: scenario's)"
+    )
+    p.add_argument(
+        "--out", type=Path, default=None, help="output directory (default: runs/<timestamp>/)"
+    )
+    p.add_argument(
+        "--duration",
+        type=positive_float,
+        default=None,
+        help="simulated seconds (default: scenario's)",
+    )
+    p.add_argument("--no-record", action="store_true", help="no recorder, no bag, no analysis")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    args = p.parse_args(argv)
+    if args.mode not in ("lockstep", "realtime"):
+        raise DemoError(
+            f"argument --mode: invalid choice {args.mode!r} (choose lockstep or realtime)", 2
+        )
+    return args
+
+
+MAX_DOMAIN_ID = 232  # the largest domain id whose RTPS ports fit (ROS 2 docs, Fast DDS)
+
+
+def validate(args: argparse.Namespace):
+    """Load the scenario and check rate/duration/out; returns the Scenario."""
+    from formation_control.contract.timing import log_every
+    from formation_control.core.scenario import ScenarioError, load_scenario
+
+    path = args.scenario if args.scenario is not None else default_scenario()
+    path = Path(path).expanduser()
+    if not path.is_file():
+        raise DemoError(f"scenario file {path} does not exist", 2)
+    try:
+        scenario = load_scenario(path)
+    except ScenarioError as exc:
+        raise DemoError(f"bad scenario {path}: {exc}", 2) from None
+    except Exception as exc:  # unreadable file, YAML error, ...
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise DemoError(f"cannot load scenario {path}: {first}", 2) from None
+    args.scenario = path.resolve()
+    if args.rate is None:
+        args.rate = float(scenario.rate)
+    try:
+        log_every(args.rate, scenario.log_rate)
+    except ValueError as exc:
+        raise DemoError(f"argument --rate: {exc}", 2) from None
+    if args.duration is None:
+        args.duration = float(scenario.schedule.duration)
+    domain = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    if domain and not (domain.isdigit() and int(domain) <= MAX_DOMAIN_ID):
+        # rcl would start the children anyway; Fast DDS then fails on its port numbers
+        raise DemoError(
+            f"ROS_DOMAIN_ID={domain!r} is not a usable domain id (an integer "
+            f"0-{MAX_DOMAIN_ID}; Fast DDS derives its UDP ports from it)",
+            2,
+        )
+    if args.out is None:
+        args.out = Path.cwd() / "runs" / time.strftime("%Y%m%d-%H%M%S")
+    args.out = Path(args.out).expanduser().resolve()
+    if not args.no_record and (args.out / "bag").exists():
+        raise DemoError(f"output {args.out / 'bag'} exists already; choose another --out", 2)
+    return scenario

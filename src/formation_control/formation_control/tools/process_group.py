@@ -1,0 +1,201 @@
+"""The demo's children: one process group, logs per child, signals forwarded, stragglers killed.
+
+:class:`ProcessGroup` starts every :class:`Child` in one process group of its
+own (the first child's pid), its stdout/stderr in ``<log_dir>/<name>.{out,err}``;
+:meth:`ProcessGroup.stop` sends SIGINT, waits up to :data:`GRACE` s and SIGKILLs
+what is left.  :func:`executable` resolves an installed executable like
+``ros2 run`` does.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+__all__ = ["GRACE", "Child", "ProcessGroup", "executable"]
+
+PKG = "formation_control"
+GRACE = 1.5  # s between the forwarded SIGINT and SIGKILL
+
+
+def executable(name: str) -> list[str]:
+    """The command of an installed executable, resolved like ``ros2 run`` does.
+
+    Falls back to ``python -c 'from formation_control.nodes.<m> import main; main()'``
+    when the package is not installed (running from source).
+    """
+    override = os.environ.get("FORMATION_DEMO_LIBEXEC")  # tests: a directory of stand-ins
+    if override:
+        return [str(Path(override) / name)]
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+        try:
+            exe = Path(get_package_prefix(PKG)) / "lib" / PKG / name
+            if exe.is_file() and os.access(exe, os.X_OK):
+                return [str(exe)]
+        except PackageNotFoundError:
+            pass
+    except ImportError:
+        pass
+    module = {
+        "formation_robot": "robot",
+        "formation_exosystem": "exosystem",
+        "formation_supervisor": "supervisor",
+        "formation_recorder": "recorder",
+    }[name]
+    return [
+        sys.executable,
+        "-c",
+        f"import sys; from formation_control.nodes.{module} import main; sys.exit(main())",
+    ]
+
+
+@dataclass
+class Child:
+    name: str
+    cmd: list[str]
+    proc: subprocess.Popen | None = None
+    out_path: Path | None = None
+    err_path: Path | None = None
+    returncode: int | None = None
+    files: list = field(default_factory=list)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid if self.proc else -1
+
+    def poll(self) -> int | None:
+        if self.proc is not None and self.returncode is None:
+            self.returncode = self.proc.poll()
+        return self.returncode
+
+    def last_stderr_line(self) -> str:
+        for path in (self.err_path, self.out_path):
+            try:
+                lines = [
+                    ln.strip() for ln in path.read_text(errors="replace").splitlines() if ln.strip()
+                ]
+            except (OSError, AttributeError):
+                continue
+            if lines:
+                return lines[-1]
+        return "(no output)"
+
+
+def _pdeathsig():
+    """Child side (preexec): die with SIGTERM if the demo itself dies (Linux only)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except Exception:
+        pass
+
+
+def _batch_child():
+    """Child side (preexec) of a lockstep run: :func:`_pdeathsig` and ``SCHED_BATCH``.
+
+    Lockstep processes only wait for each other's data, never for the wall clock;
+    as batch tasks (inherited by Fast DDS's threads) a wake-up does not preempt the
+    process that is computing, which keeps the whole run moving on few cores
+    (docs/performance.md).  Real-time runs keep the default policy.
+    """
+    _pdeathsig()
+    try:
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+
+
+class ProcessGroup:
+    """The children, all in one process group (the first child's pid)."""
+
+    def __init__(self, log_dir: Path, batch: bool = False):
+        self.log_dir = log_dir
+        self.children: list[Child] = []
+        self.pgid: int | None = None
+        self.batch = batch  # start the children as SCHED_BATCH tasks (lockstep)
+
+    def start(self, child: Child, env: dict) -> None:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        child.out_path = self.log_dir / f"{child.name}.out"
+        child.err_path = self.log_dir / f"{child.name}.err"
+        out = open(child.out_path, "wb")  # both closed in close()
+        err = open(child.err_path, "wb")
+        child.files = [out, err]
+        child.proc = subprocess.Popen(
+            child.cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=out,
+            stderr=err,
+            env=env,
+            process_group=0 if self.pgid is None else self.pgid,
+            preexec_fn=_batch_child if self.batch else _pdeathsig,
+            close_fds=True,
+        )
+        if self.pgid is None:
+            self.pgid = child.proc.pid
+        self.children.append(child)
+
+    def alive(self) -> list[Child]:
+        return [c for c in self.children if c.poll() is None]
+
+    def signal_all(self, sig: int) -> None:
+        if self.pgid is not None:
+            try:
+                os.killpg(self.pgid, sig)
+            except (ProcessLookupError, PermissionError):
+                pass
+        for c in self.alive():  # in case one left the group
+            try:
+                c.proc.send_signal(sig)
+            except ProcessLookupError:
+                pass
+
+    def stop(self, grace: float = GRACE, children: list[Child] | None = None) -> None:
+        """SIGINT (to ``children`` or all), wait up to ``grace`` s, SIGKILL the rest; reap all."""
+        targets = [
+            c for c in (children if children is not None else self.children) if c.poll() is None
+        ]
+        if children is None:
+            if targets:
+                self.signal_all(signal.SIGINT)
+        else:
+            for c in targets:
+                try:
+                    c.proc.send_signal(signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + grace
+        while time.monotonic() < deadline and any(c.poll() is None for c in targets):
+            time.sleep(0.02)
+        for c in targets:
+            if c.poll() is None:
+                try:
+                    c.proc.kill()
+                except ProcessLookupError:
+                    pass
+        if children is None and self.pgid is not None:
+            try:  # grandchildren, if any
+                os.killpg(self.pgid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        for c in targets:
+            try:
+                c.returncode = c.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                pass
+
+    def close(self) -> None:
+        for c in self.children:
+            for f in c.files:
+                try:
+                    f.close()
+                except OSError:
+                    pass

@@ -1,0 +1,64 @@
+"""The ROS environment of the tests: one DDS domain per test module, localhost discovery.
+
+Every test that talks DDS, in this process (rclpy) or in child processes, uses
+the :func:`ros_env` fixture.  It takes a ``ROS_DOMAIN_ID`` that no other test
+module on this machine holds (a lock file per domain id, held while the module
+runs, so concurrent suites cannot collide), sets it and
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` in ``os.environ`` for the module
+(children inherit them) and restores the environment afterwards.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+MAX_DOMAIN_ID = 232  # the largest domain id whose RTPS ports fit (Fast DDS)
+LOCK_DIR = Path(tempfile.gettempdir()) / "formation_control_ros_domains"
+
+
+@dataclass
+class RosEnv:
+    """The module's DDS domain; :meth:`env` is a child process's environment."""
+
+    domain_id: int
+
+    def env(self, **extra: str) -> dict[str, str]:
+        env = dict(os.environ)
+        env.update(extra)
+        return env
+
+
+def _lock_free_domain() -> tuple[int, object]:
+    LOCK_DIR.mkdir(parents=True, exist_ok=True)
+    start = os.getpid() % MAX_DOMAIN_ID
+    for i in range(MAX_DOMAIN_ID):
+        domain = 1 + (start + i) % MAX_DOMAIN_ID
+        fh = open(LOCK_DIR / f"{domain}.lock", "w")  # held (locked) until the module ends
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.close()
+            continue
+        return domain, fh
+    raise RuntimeError(f"every ROS domain id 1-{MAX_DOMAIN_ID} is in use by another test run")
+
+
+@pytest.fixture(scope="module")
+def ros_env():
+    """A DDS domain of this module's own with localhost-only discovery (see the module doc)."""
+    domain, lock = _lock_free_domain()
+    try:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setenv("ROS_DOMAIN_ID", str(domain))
+            mp.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+            mp.delenv("ROS_LOCALHOST_ONLY", raising=False)
+            yield RosEnv(domain)
+    finally:
+        fcntl.flock(lock, fcntl.LOCK_UN)
+        lock.close()
