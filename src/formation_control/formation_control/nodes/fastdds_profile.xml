@@ -2,7 +2,7 @@
 <!--
   Fast DDS default profile of the formation_control processes (loaded through
   FASTRTPS_DEFAULT_PROFILES_FILE by nodes/common.py:use_fastdds_profile unless the
-  user has set that variable; docs/design.md, "Performance").
+  user has set that variable; docs/design.md, "Process set-up").
 
   Only the reliable writers' timing changes; QoS (reliability, history, depth,
   durability) still comes from the code.  With Fast DDS's defaults every write to
