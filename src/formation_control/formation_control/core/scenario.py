@@ -11,6 +11,7 @@ import ast
 import copy
 import math
 import operator
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,9 +23,28 @@ from .exosystem import ExosystemError, check_assumptions, phi_matrix
 from .graph import Graph, GraphError
 from .parametrization import Parametrization, make_parametrization
 
-__all__ = ["Scenario", "RobotSpec", "Schedule", "ScenarioError", "load_scenario", "parse_scenario"]
+__all__ = [
+    "Scenario",
+    "RobotSpec",
+    "Schedule",
+    "ScenarioError",
+    "check_run_bounds",
+    "load_scenario",
+    "parse_scenario",
+    "parse_scenario_text",
+]
 
 SCHEMA = "formation_control/scenario/v1"
+
+# Limits on what a scenario (and the tools' --rate/--duration) may ask for.  They
+# keep a hostile or mistyped file from exhausting memory or time before validation
+# can say what is wrong; the shipped scenarios are a few kB, 1 kHz, 40 s.
+MAX_FILE_BYTES = 1 << 20  # scenario file size
+MAX_YAML_DEPTH = 32  # nesting of YAML collections
+MAX_EXPR_CHARS = 100  # an arithmetic expression such as "pi/2"
+MAX_NAME_CHARS = 64  # robot names: topic, node and log-file names stay valid
+MAX_RATE = 1e5  # Hz, control and log rates
+MAX_DURATION = 1e5  # s, simulated duration and event times
 
 
 class ScenarioError(ValueError):
@@ -143,24 +163,66 @@ def _eval_expr(text: str) -> float:
             return _OPS[type(node.op)](ev(node.operand))
         raise ValueError(text)
 
-    return ev(ast.parse(text, mode="eval"))
+    if len(text) > MAX_EXPR_CHARS:
+        raise ValueError(text)
+    try:
+        value = ev(ast.parse(text, mode="eval"))
+    except (RecursionError, MemoryError):
+        raise ValueError(text) from None
+    if not isinstance(value, float):  # e.g. (-8)**(1/3) is complex
+        raise ValueError(text)
+    return value
 
 
 def _num(value: Any, key: str) -> float:
     if isinstance(value, bool):
         raise ScenarioError(f"{key}: expected a number (got {value!r})")
     if isinstance(value, (int, float)):
-        x = float(value)
+        try:
+            x = float(value)
+        except OverflowError:  # an integer literal beyond the float range
+            raise ScenarioError(
+                f"{key}: must be finite (got an integer of {value.bit_length()} bits)"
+            ) from None
     elif isinstance(value, str):
         try:
             x = _eval_expr(value)
-        except (ValueError, SyntaxError, ZeroDivisionError, OverflowError):
-            raise ScenarioError(f"{key}: expected a number (got {value!r})") from None
+        except (ValueError, SyntaxError, ZeroDivisionError, OverflowError, TypeError):
+            raise ScenarioError(f"{key}: expected a number (got {_short(value)})") from None
     else:
         raise ScenarioError(f"{key}: expected a number (got {value!r})")
     if not math.isfinite(x):
         raise ScenarioError(f"{key}: must be finite (got {value!r})")
     return x
+
+
+def _short(value: Any, limit: int = 40) -> str:
+    """``repr(value)``, cut to ``limit`` characters (error lines stay one short line)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _bounded(x: float, key: str, upper: float, unit: str) -> float:
+    if x > upper:
+        raise ScenarioError(f"{key}: must be at most {upper:g} {unit} (got {x:g})")
+    return x
+
+
+def check_run_bounds(rate: float | None = None, duration: float | None = None) -> None:
+    """Raise :class:`ScenarioError` if a rate [Hz] or duration [s] is outside the limits.
+
+    The same limits as a scenario's ``controller.rate`` and ``schedule.duration``;
+    the tools apply them to their ``--rate``/``--duration`` overrides.
+    """
+    for value, what, upper, unit in (
+        (rate, "rate", MAX_RATE, "Hz"),
+        (duration, "duration", MAX_DURATION, "s"),
+    ):
+        if value is None:
+            continue
+        if not (math.isfinite(value) and value > 0):
+            raise ScenarioError(f"{what}: must be a positive finite number (got {value!r})")
+        _bounded(value, what, upper, unit)
 
 
 def _array(value: Any, key: str, shape: tuple | None = None) -> np.ndarray:
@@ -252,6 +314,11 @@ TOP_KEYS = {
 }
 
 
+# ROS 2 name token rules (design "Topic and Service name design"), ASCII only; a robot
+# name becomes a namespace, part of node and topic names and of the demo's log files.
+_ROS_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
+
+
 def _robot(raw: dict, idx: int, parametrization: str) -> RobotSpec:
     key = f"robots[{idx}]"
     _check_keys(
@@ -261,8 +328,17 @@ def _robot(raw: dict, idx: int, parametrization: str) -> RobotSpec:
         {"name", "mass", "inertia", "d_ac", "initial_pose", "exosystem", "internal_model", "gains"},
     )
     name = raw["name"]
-    if not isinstance(name, str) or not name.replace("_", "").isalnum() or name[0].isdigit():
-        raise ScenarioError(f"{key}.name: must be a ROS name such as robot_1 (got {name!r})")
+    if (
+        not isinstance(name, str)
+        or not _ROS_NAME.match(name)
+        or "__" in name
+        or len(name) > MAX_NAME_CHARS
+    ):
+        raise ScenarioError(
+            f"{key}.name: must be a ROS name such as robot_1 (ASCII letters, digits and single "
+            f"underscores, starting with a letter, at most {MAX_NAME_CHARS} characters; "
+            f"got {_short(name)})"
+        )
     mass = _positive(_num(raw["mass"], f"{key}.mass"), f"{key}.mass")
     inertia = _positive(_num(raw["inertia"], f"{key}.inertia"), f"{key}.inertia")
     d_ac = _positive(_num(raw["d_ac"], f"{key}.d_ac"), f"{key}.d_ac")
@@ -388,6 +464,7 @@ def parse_scenario(doc: Any, source: str = "<scenario>") -> Scenario:
             f"controller.parametrization: expected 'paper' or 'general' (got {kind!r})"
         )
     rate = _positive(_num(ctrl.get("rate", 1000.0), "controller.rate"), "controller.rate")
+    _bounded(rate, "controller.rate", MAX_RATE, "Hz")
 
     defaults = doc.get("robot_defaults", {}) or {}
     _check_keys(defaults, ROBOT_KEYS - {"name"}, "robot_defaults")
@@ -419,16 +496,26 @@ def parse_scenario(doc: Any, source: str = "<scenario>") -> Scenario:
     sch = doc["schedule"]
     _check_keys(sch, {"mismatch_time", "adaptation_time", "duration"}, "schedule", {"duration"})
     duration = _positive(_num(sch["duration"], "schedule.duration"), "schedule.duration")
+    _bounded(duration, "schedule.duration", MAX_DURATION, "s")
     t_mis = _num(sch.get("mismatch_time", duration), "schedule.mismatch_time")
     t_ada = _num(sch.get("adaptation_time", duration), "schedule.adaptation_time")
     if t_mis < 0 or t_ada < 0:
         raise ScenarioError("schedule: event times must be ≥ 0")
+    _bounded(t_mis, "schedule.mismatch_time", MAX_DURATION, "s")
+    _bounded(t_ada, "schedule.adaptation_time", MAX_DURATION, "s")
+    if t_ada < t_mis:
+        default = "" if "mismatch_time" in sch else ", the default: the duration"
+        raise ScenarioError(
+            f"schedule.adaptation_time: must be ≥ schedule.mismatch_time "
+            f"(got {t_ada:g} < {t_mis:g}{default})"
+        )
 
     sim = doc.get("simulation", {}) or {}
     _check_keys(sim, {"log_rate", "rtol", "atol"}, "simulation")
     log_rate = _positive(
         _num(sim.get("log_rate", 100.0), "simulation.log_rate"), "simulation.log_rate"
     )
+    _bounded(log_rate, "simulation.log_rate", MAX_RATE, "Hz")
     rtol = _positive(_num(sim.get("rtol", 1e-9), "simulation.rtol"), "simulation.rtol")
     atol = _positive(_num(sim.get("atol", 1e-12), "simulation.atol"), "simulation.atol")
     name = doc.get("name", Path(source).stem)
@@ -448,25 +535,106 @@ def parse_scenario(doc: Any, source: str = "<scenario>") -> Scenario:
     )
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read, parse and validate a scenario file; errors are :class:`ScenarioError`."""
-    p = Path(path)
-    if not p.is_file():
-        raise ScenarioError(f"scenario file not found: {p}")
+class _Refused(yaml.MarkedYAMLError):
+    """A YAML feature a scenario may not use (alias, duplicate key, deep nesting)."""
+
+
+class _ScenarioLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` without aliases, duplicate keys or deep nesting.
+
+    Aliases are refused rather than expanded: a few lines of nested aliases
+    expand to gigabytes ("billion laughs"), and a scenario has no use for them.
+    A duplicate key would silently keep only the last value.
+    """
+
+    _depth = 0
+
+    def compose_node(self, parent, index):  # noqa: ANN001, ANN201 - PyYAML's signature
+        if self.check_event(yaml.AliasEvent):
+            mark = self.peek_event().start_mark
+            raise _Refused(problem="YAML aliases (*name) are not allowed", problem_mark=mark)
+        if self._depth >= MAX_YAML_DEPTH:
+            mark = self.peek_event().start_mark
+            raise _Refused(problem=f"nested deeper than {MAX_YAML_DEPTH} levels", problem_mark=mark)
+        self._depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_mapping(self, node, deep=False):  # noqa: ANN001, ANN201
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            try:
+                duplicate = key in seen
+            except TypeError:
+                duplicate = False  # unhashable: PyYAML reports it below
+            if duplicate:
+                raise _Refused(
+                    problem=f"duplicate key {_short(key)}", problem_mark=key_node.start_mark
+                )
+            if not isinstance(key, (list, dict)):
+                seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
+def _yaml_document(text: str, source: str) -> Any:
+    """Parse ``text`` with :class:`_ScenarioLoader`; errors are one-line ScenarioErrors."""
     try:
-        text = p.read_text()
-    except OSError as err:
-        raise ScenarioError(f"cannot read scenario file {p}: {err.strerror}") from None
-    try:
-        doc = yaml.safe_load(text)
+        doc = yaml.load(text, Loader=_ScenarioLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(err, "problem", None) or "invalid YAML"
-        raise ScenarioError(f"{p}: broken YAML{where}: {problem}") from None
+        kind = "refused YAML" if isinstance(err, _Refused) else "broken YAML"
+        raise ScenarioError(f"{source}: {kind}{where}: {problem}") from None
+    except (ValueError, RecursionError, MemoryError) as err:  # e.g. an int of 5000 digits
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise ScenarioError(f"{source}: unreadable YAML value: {first}") from None
     if doc is None:
-        raise ScenarioError(f"{p}: the file is empty")
+        raise ScenarioError(f"{source}: the file is empty")
+    return doc
+
+
+def parse_scenario_text(text: str, source: str = "<scenario>") -> Scenario:
+    """Parse and validate a scenario's YAML text (the file's content, e.g. from a bag)."""
+    if len(text.encode("utf-8", "surrogatepass")) > MAX_FILE_BYTES:
+        raise ScenarioError(f"{source}: larger than {MAX_FILE_BYTES} bytes")
+    doc = _yaml_document(text, source)
     try:
-        return parse_scenario(doc, str(p))
+        return parse_scenario(doc, source)
     except ScenarioError as err:
-        raise ScenarioError(f"{p}: {err}") from None
+        raise ScenarioError(f"{source}: {err}") from None
+    except RecursionError:
+        raise ScenarioError(f"{source}: nested too deeply") from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read, parse and validate a scenario file; errors are :class:`ScenarioError`.
+
+    Refused before parsing: a directory or missing path, more than
+    :data:`MAX_FILE_BYTES`, text that is not UTF-8; while parsing: YAML aliases,
+    duplicate keys, nesting deeper than :data:`MAX_YAML_DEPTH`.
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise ScenarioError(f"scenario {p} is a directory, not a file")
+    if not p.is_file():
+        raise ScenarioError(f"scenario file not found: {p}")
+    try:
+        with p.open("rb") as fh:
+            data = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as err:
+        raise ScenarioError(f"cannot read scenario file {p}: {err.strerror or err}") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ScenarioError(
+            f"{p}: larger than {MAX_FILE_BYTES} bytes (a scenario is a few kB; limit "
+            "formation_control.core.scenario.MAX_FILE_BYTES)"
+        )
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        line = data[: err.start].count(b"\n") + 1
+        raise ScenarioError(f"{p}: not UTF-8 text (byte {err.start}, line {line})") from None
+    return parse_scenario_text(text, str(p))

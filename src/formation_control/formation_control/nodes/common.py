@@ -17,7 +17,12 @@ from pathlib import Path
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from formation_control.core.scenario import Scenario, ScenarioError, load_scenario
+from formation_control.core.scenario import (
+    Scenario,
+    ScenarioError,
+    check_run_bounds,
+    load_scenario,
+)
 from formation_control.core.simulation import step_index
 
 __all__ = [
@@ -199,6 +204,10 @@ def resolve_rate(rate: float, sc: Scenario) -> float:
     rate = float(rate)
     if rate < 0 or rate != rate:
         raise ConfigError(f"parameter 'rate' must be >= 0 (0 = scenario's), not {rate}")
+    try:
+        check_run_bounds(rate=rate or None)
+    except ScenarioError as exc:
+        raise ConfigError(f"parameter {exc}") from None
     return rate or float(sc.rate)
 
 

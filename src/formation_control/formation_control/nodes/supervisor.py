@@ -28,7 +28,7 @@ import time
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray, String
 
-from formation_control.core.scenario import Scenario
+from formation_control.core.scenario import Scenario, ScenarioError, check_run_bounds
 
 from . import conversions as cv
 from .base import FormationNode
@@ -62,6 +62,10 @@ class SupervisorNode(FormationNode):
         dur = float(self.params["duration"])
         if dur < 0 or dur != dur:
             raise ConfigError(f"parameter 'duration' must be >= 0, not {dur}")
+        try:
+            check_run_bounds(duration=dur or None)
+        except ScenarioError as exc:
+            raise ConfigError(f"parameter {exc}") from None
         self.own_schedule = Schedule.from_scenario(
             sc, self.mode, self.rate_param, dur or sc.schedule.duration
         )

@@ -20,12 +20,12 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from ..core.outputs import write_outputs
-from ..core.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
+from ..core.scenario import Scenario, ScenarioError, load_scenario, parse_scenario_text
 from ..core.simulation import Result
 from .bag_reader import BagError, read_run
+from .checks import bag_path_problem, output_dir_problem
 
 __all__ = ["analyze", "result_from_run", "main"]
 
@@ -48,8 +48,8 @@ def scenario_from_run(run: dict) -> Scenario:
             "pass --scenario FILE"
         )
     try:
-        return parse_scenario(yaml.safe_load(text), sched.get("scenario_path", "<bag>"))
-    except (ScenarioError, yaml.YAMLError) as err:
+        return parse_scenario_text(text, sched.get("scenario_path", "<bag>"))
+    except ScenarioError as err:
         raise BagError(f"the scenario stored in bag {run['path']} is invalid: {err}") from None
 
 
@@ -188,6 +188,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="output directory")
     ap.add_argument("--scenario", default=None, help="scenario YAML (default: the one in the bag)")
     args = ap.parse_args(argv)
+    problem = bag_path_problem(args.bag) or output_dir_problem(args.out)
+    if problem is not None:
+        print(f"formation_analyze: error: {problem}", file=sys.stderr)
+        return 2
     try:
         scenario = load_scenario(args.scenario) if args.scenario else None
         result = analyze(args.bag, args.out, scenario)

@@ -120,12 +120,20 @@ MAX_DOMAIN_ID = 232  # the largest domain id whose RTPS ports fit (ROS 2 docs, F
 
 def _validate(args: argparse.Namespace):
     """Load the scenario and check rate/duration/out; returns the Scenario."""
-    from formation_control.core.scenario import ScenarioError, load_scenario
+    from formation_control.core.scenario import ScenarioError, check_run_bounds, load_scenario
+
+    from .checks import output_dir_problem
 
     path = args.scenario if args.scenario is not None else default_scenario()
     path = Path(path).expanduser()
+    if path.is_dir():
+        raise DemoError(f"scenario {path} is a directory, not a file", 2)
     if not path.is_file():
         raise DemoError(f"scenario file {path} does not exist", 2)
+    try:
+        check_run_bounds(args.rate, args.duration)
+    except ScenarioError as exc:
+        raise DemoError(f"argument --{exc}", 2) from None
     try:
         scenario = load_scenario(path)
     except ScenarioError as exc:
@@ -157,6 +165,9 @@ def _validate(args: argparse.Namespace):
     if args.out is None:
         args.out = Path.cwd() / "runs" / time.strftime("%Y%m%d-%H%M%S")
     args.out = Path(args.out).expanduser().resolve()
+    problem = output_dir_problem(args.out)
+    if problem is not None:
+        raise DemoError(f"argument --out: {problem}", 2)
     if not args.no_record and (args.out / "bag").exists():
         raise DemoError(f"output {args.out / 'bag'} exists already; choose another --out", 2)
     return scenario

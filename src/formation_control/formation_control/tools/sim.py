@@ -16,8 +16,9 @@ import sys
 import warnings
 
 from ..core.outputs import write_outputs
-from ..core.scenario import ScenarioError, load_scenario
+from ..core.scenario import ScenarioError, check_run_bounds, load_scenario
 from ..core.simulation import _Progress, simulate
+from .checks import output_dir_problem
 
 
 def positive_float(text: str) -> float:
@@ -63,7 +64,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.rate is not None and args.time == "continuous":
         print("formation_sim: error: --rate applies to --time sampled only", file=sys.stderr)
         return 2
+    problem = output_dir_problem(args.out)
+    if problem is not None:
+        print(f"formation_sim: error: argument --out: {problem}", file=sys.stderr)
+        return 2
     try:
+        check_run_bounds(args.rate, args.duration)
         scenario = load_scenario(args.scenario)
     except ScenarioError as err:
         print(f"formation_sim: error: {err}", file=sys.stderr)
