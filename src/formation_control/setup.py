@@ -30,6 +30,7 @@ setup(
             "formation_sim = formation_control.tools.sim:main",
             "formation_analyze = formation_control.tools.analyze:main",
             "formation_demo = formation_control.tools.demo:main",
+            "formation_bag_repair = formation_control.tools.bag_repair:main",
             "formation_robot = formation_control.nodes.robot:main",
             "formation_exosystem = formation_control.nodes.exosystem:main",
             "formation_supervisor = formation_control.nodes.supervisor:main",

@@ -17,15 +17,18 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from ..bag.recovery import RecoveryError, bag_problem, recover_bag
 from ..core.outputs import write_outputs
 from ..core.scenario import Scenario, ScenarioError, load_scenario, parse_scenario_text
 from ..core.simulation import Result
 from .bag_reader import BagError, read_run
 from .checks import bag_path_problem, output_dir_problem
+from .coverage import coverage, first_segment
 
 __all__ = ["analyze", "result_from_run", "main"]
 
@@ -164,17 +167,59 @@ def _build(run, scenario, sched, t, rate, sample, estimates) -> Result:
     )
 
 
+def _read_recovering(bag, out_dir, **kwargs) -> tuple[dict, dict | None]:
+    """:func:`read_run`; an unfinished or truncated MCAP bag is first recovered into a
+    temporary complete copy under ``out_dir`` (:mod:`formation_control.bag.recovery`).
+
+    Returns ``(run, recovery)``, ``recovery`` ``None`` for a finished bag, else
+    what was recovered (it goes into metrics.json as ``bag_recovery``).
+    """
+    problem = bag_problem(bag)
+    if problem is None:
+        return read_run(bag, **kwargs), None
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=".recovered-", dir=out) as tmp:
+        try:
+            sal = recover_bag(bag, Path(tmp) / "bag")
+        except RecoveryError as err:
+            raise BagError(
+                f"bag {bag} is unfinished ({problem}) and unrecoverable: {err}"
+            ) from None
+        run = read_run(Path(tmp) / "bag", **kwargs)
+    run["path"] = str(bag)
+    recovery = {
+        "problem": problem,
+        "messages": sal.messages,
+        "first_log_time_s": None if sal.first_ns is None else sal.first_ns * 1e-9,
+        "last_log_time_s": None if sal.last_ns is None else sal.last_ns * 1e-9,
+        "summary": sal.summary(),
+    }
+    return run, recovery
+
+
 def analyze(bag: str | Path, out_dir: str | Path, scenario: Scenario | None = None) -> Result:
-    """Read ``bag``, rebuild the run's norms and write the outputs into ``out_dir``."""
+    """Read ``bag``, rebuild the run's norms and write the outputs into ``out_dir``.
+
+    An unfinished bag is read through a recovered copy; what could be
+    analysed and what not (early end, a stream that stops, a restart) is in
+    ``result.meta["coverage"]`` and metrics.json (:mod:`.coverage`).
+    """
     names = [r.name for r in scenario.robots] if scenario is not None else None
     m_edges = scenario.graph.n_edges if scenario is not None else None
-    run = read_run(bag, robot_names=names, n_edges=m_edges, log_steps_only=True)
+    run, recovery = _read_recovering(
+        bag, out_dir, robot_names=names, n_edges=m_edges, log_steps_only=True
+    )
     if scenario is None:
         scenario = scenario_from_run(run)
         missing = [r.name for r in scenario.robots if r.name not in run["robot"]]
         if missing:
             raise BagError(f"bag {bag} lacks topic /{missing[0]}/odom")
+    report = first_segment(run, scenario)
     result = result_from_run(run, scenario)
+    result.meta["coverage"] = coverage(run, scenario, _schedule(run), result.t, report, recovery)
+    if recovery is not None:
+        result.meta["bag_recovery"] = recovery
     write_outputs(result, out_dir, paths=True)
     return result
 
@@ -202,6 +247,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"formation_analyze: error: {err}", file=sys.stderr)
         return 1
     out = Path(args.out)
+    rec = result.meta.get("bag_recovery")
+    if rec is not None:
+        print(
+            f"formation_analyze: bag {args.bag} is unfinished ({rec['problem']}): recovered "
+            f"{rec['summary']}; `formation_bag_repair {args.bag}` repairs it in place"
+        )
+    for line in result.meta["coverage"]["warnings"]:
+        print(f"formation_analyze: warning: {line}")
     print(
         f"formation_analyze: {result.t.size} samples from {args.bag} -> "
         f"{out / 'figure2.png'}, {out / 'paths.png'}, {out / 'timeseries.csv'}, "
