@@ -716,7 +716,18 @@ def _analyze(args, scenario, sigs) -> int:
         if p.exists():
             _say(f"  {p}")
     _headline(args.out, scenario, result)
+    _coverage_lines(args.out)
     return 0
+
+
+def _coverage_lines(out: Path) -> None:
+    """The analysis' coverage warnings (early end, stopped stream, restart), one line each."""
+    try:
+        cov = json.loads((out / "metrics.json").read_text()).get("coverage") or {}
+    except (OSError, ValueError):
+        return
+    for line in cov.get("warnings") or []:
+        _say(f"[demo] warning: {line}")
 
 
 def _headline(out: Path, scenario, result) -> None:
@@ -739,7 +750,7 @@ def _headline(out: Path, scenario, result) -> None:
         k: v for k, v in metrics.items() if isinstance(v, (int, float)) and not isinstance(v, bool)
     }
     for key, sub in metrics.items():  # one level of nested metric groups, not the counts
-        if isinstance(sub, dict) and "count" not in key:
+        if isinstance(sub, dict) and "count" not in key and key not in ("coverage", "bag_recovery"):
             flat.update(
                 {
                     f"{key}.{k}": v
