@@ -107,8 +107,8 @@ def write_sim_bag(
     """
     from rosbags.typesys import Stores, get_typestore
 
-    from formation_control.nodes.recorder import BagRecorder
-    from formation_control.tools.bag_reader import contract_topic, scenario_topics
+    from formation_control.bag.topics import contract_topic, scenario_topics
+    from formation_control.bag.writer import BagRecorder
 
     ts = get_typestore(Stores.ROS2_JAZZY)
     rate, log_rate = float(sc.rate), float(sc.log_rate)

@@ -19,6 +19,7 @@ from mcap.records import ChunkIndex, MessageIndex
 from mcap.stream_reader import StreamReader
 from run_bags import simulate, write_sim_bag
 
+from formation_control.bag.reader import read_run
 from formation_control.bag.recovery import (
     RecoveryError,
     bag_problem,
@@ -26,7 +27,6 @@ from formation_control.bag.recovery import (
     repair_bag,
     scan_mcap,
 )
-from formation_control.tools.bag_reader import read_run
 
 N_CUTS = 24
 

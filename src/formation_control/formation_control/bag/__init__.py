@@ -1,2 +1,8 @@
-"""Bag format knowledge without rclpy: the per-step topics, the CDR stamp reader, the
-rosbags MCAP writer, the reader and the recovery/repair of unfinished bags."""
+"""Bag format knowledge of a formation run, without rclpy.
+
+:mod:`.topics` (the topics a bag holds, offered QoS records), :mod:`.cdr`
+(stamps and strings read from serialized messages), :mod:`.writer` (the
+rosbags MCAP writer the recorder node uses), :mod:`.reader` (a recorded run
+into numpy arrays), :mod:`.recovery` (unfinished or truncated MCAP bags: read
+and repair).  The nodes and the tools both import it.
+"""

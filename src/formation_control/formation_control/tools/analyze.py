@@ -22,11 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..bag.reader import BagError, read_run
 from ..bag.recovery import RecoveryError, bag_problem, recover_bag
+from ..contract.timing import step_indices
 from ..core.outputs import write_outputs
 from ..core.scenario import Scenario, ScenarioError, load_scenario, parse_scenario_text
 from ..core.simulation import Result
-from .bag_reader import BagError, read_run
 from .checks import bag_path_problem, output_dir_problem
 from .coverage import coverage, first_segment
 
@@ -57,7 +58,7 @@ def scenario_from_run(run: dict) -> Scenario:
 
 
 def _at_steps(t: np.ndarray, values: np.ndarray, steps: np.ndarray, rate: float, what: str):
-    k = np.rint(np.asarray(t) * rate).astype(np.int64)
+    k = step_indices(t, rate)
     index = {int(s): j for j, s in enumerate(k)}
     missing = [int(s) for s in steps if int(s) not in index]
     if missing:

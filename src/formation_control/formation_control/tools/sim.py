@@ -17,8 +17,9 @@ import warnings
 
 from ..core.outputs import write_outputs
 from ..core.scenario import ScenarioError, check_run_bounds, load_scenario
-from ..core.simulation import _Progress, simulate
+from ..core.simulation import simulate
 from .checks import output_dir_problem
+from .progress import ProgressBar
 
 
 def positive_float(text: str) -> float:
@@ -75,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"formation_sim: error: {err}", file=sys.stderr)
         return 2
     duration = args.duration or scenario.schedule.duration
-    progress = _Progress(duration, f"formation_sim ({args.time})", enabled=None)
+    progress = ProgressBar(duration, f"formation_sim ({args.time})", enabled=None)
     if args.quiet:
         progress.enabled = False
     try:
