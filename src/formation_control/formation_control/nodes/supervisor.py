@@ -40,7 +40,7 @@ from formation_control.contract.topics import (
     expected_subscribers,
     topic_estimates,
 )
-from formation_control.core.scenario import Scenario
+from formation_control.core.scenario import Scenario, ScenarioError, check_run_bounds
 
 from . import conversions as cv
 from .base import FormationNode
@@ -63,6 +63,10 @@ class SupervisorNode(FormationNode):
         dur = float(self.params["duration"])
         if dur < 0 or dur != dur:
             raise ConfigError(f"parameter 'duration' must be >= 0, not {dur}")
+        try:
+            check_run_bounds(duration=dur or None)
+        except ScenarioError as exc:
+            raise ConfigError(f"parameter {exc}") from None
         try:
             self.own_schedule = Schedule.from_scenario(
                 sc, self.mode, self.rate_param, dur or sc.schedule.duration
