@@ -1,0 +1,315 @@
+#!/usr/bin/env python3
+"""Run the formation with every process on its own "host": a network namespace behind ``linkemu``.
+
+One namespace per process (``recorder``, ``exosystem``, ``robot_1`` ..
+``robot_n``, ``supervisor``), joined by the user-space switch of
+``scripts/linkemu.py`` (one-way delay, seeded loss, packet counters).  The
+installed executables are started directly, as on separate machines, with the
+parameters ``formation_demo`` gives them, and with
+
+    ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET   (multicast discovery on the links)
+    FASTDDS_BUILTIN_TRANSPORTS=UDPv4       (no shared memory between the "hosts")
+
+The run ends when the supervisor and the recorder have exited (the rest get
+SIGINT); the switch is stopped then and its counters read.  The lockstep rate
+is taken from the supervisor's own log: the time between its "graph complete"
+and "phase finished" lines.  Needs root.
+
+    sudo -E python3 scripts/netfleet.py --mode lockstep --duration 3 --delay-ms 2 --loss 0.01 \\
+        --out /tmp/fleet
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+__all__ = ["FleetRun", "namespaces_available", "run_fleet", "fleet_commands", "main"]
+
+HERE = Path(__file__).resolve().parent
+LINKEMU = HERE / "linkemu.py"
+GRACE = 3.0  # s between SIGINT and SIGKILL of the remaining processes
+_LOG_TIME = re.compile(r"\[(\d+\.\d+)\] \[[^\]]*supervisor[^\]]*\]: (.*)")
+
+
+def namespaces_available() -> str | None:
+    """``None`` when this process may build namespaces and TAPs, else the reason it may not."""
+    if os.geteuid() != 0:
+        return "network namespaces need root (ip netns, /dev/net/tun)"
+    if shutil.which("ip") is None:
+        return "the 'ip' tool (iproute2) is not installed"
+    if not os.access("/dev/net/tun", os.R_OK | os.W_OK):
+        return "/dev/net/tun is not available"
+    probe = f"fclinkprobe{os.getpid()}"
+    made = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
+    if made.returncode != 0:
+        return f"ip netns add failed: {made.stderr.strip()}"
+    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
+    return None
+
+
+def _exe(name: str) -> str:
+    found = shutil.which(name)
+    if found is None:
+        raise FileNotFoundError(f"{name} not on PATH (source scripts/env.sh)")
+    return found
+
+
+def _ros_args(params: dict) -> list[str]:
+    out = ["--ros-args"]
+    for key, value in params.items():
+        text = ("true" if value else "false") if isinstance(value, bool) else value
+        out += ["-p", f"{key}:={float(text)!r}" if isinstance(value, float) else f"{key}:={text}"]
+    return out
+
+
+def fleet_commands(
+    scenario: Path, robots: list[str], mode: str, rate: float, duration: float, bag: Path | None
+) -> dict[str, list[str]]:
+    """``{host: argv}`` of a run: what ``formation_demo`` starts, in its order."""
+    sc = str(scenario)
+    common = {"scenario": sc, "mode": mode, "rate": float(rate)}
+    sim_time = mode == "lockstep"
+    record = bag is not None
+    cmds: dict[str, list[str]] = {}
+    if record:
+        cmds["recorder"] = [_exe("formation_recorder")] + _ros_args(
+            {"output": str(bag), "scenario": sc, "use_sim_time": True}
+        )
+    flags = {"expect_recorder": record, "use_sim_time": sim_time}
+    cmds["exosystem"] = [_exe("formation_exosystem")] + _ros_args({**common, **flags})
+    for name in robots:
+        cmds[name] = [_exe("formation_robot")] + _ros_args({**common, "robot_id": name, **flags})
+    cmds["supervisor"] = [_exe("formation_supervisor")] + _ros_args(
+        {**common, "expect_recorder": record, "duration": float(duration)}
+    )
+    return cmds
+
+
+@dataclass
+class FleetRun:
+    """What a run left: return codes, the switch's counters, the supervisor's timing."""
+
+    out: Path
+    returncodes: dict[str, int | None] = field(default_factory=dict)
+    counters: dict = field(default_factory=dict)
+    hosts: dict = field(default_factory=dict)
+    links: dict = field(default_factory=dict)  # {host: eth0 counters of its kernel}
+    graph_complete: float | None = None  # supervisor log time [s]
+    finished: float | None = None
+    duration: float = 0.0
+    timed_out: bool = False
+
+    @property
+    def ok(self) -> bool:
+        waited = ("supervisor", "recorder")
+        return not self.timed_out and all(self.returncodes.get(n, 0) == 0 for n in waited)
+
+    @property
+    def rtf(self) -> float | None:
+        """Simulated seconds per wall second, graph complete to finished."""
+        if self.graph_complete is None or self.finished is None:
+            return None
+        return self.duration / max(self.finished - self.graph_complete, 1e-9)
+
+    def log_tail(self, name: str, n: int = 5) -> str:
+        lines: list[str] = []
+        for ext in ("err", "out"):
+            p = self.out / "logs" / f"{name}.{ext}"
+            if p.is_file():
+                lines += [ln for ln in p.read_text(errors="replace").splitlines() if ln.strip()]
+        return "\n".join(lines[-n:])
+
+
+def _batch() -> None:
+    """Child side: like ``formation_demo``'s lockstep children, SCHED_BATCH (and die with us)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
+    except Exception:  # noqa: BLE001
+        pass
+    try:
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+
+
+def _supervisor_times(run: FleetRun) -> None:
+    for ext in ("err", "out"):
+        p = run.out / "logs" / f"supervisor.{ext}"
+        if not p.is_file():
+            continue
+        for line in p.read_text(errors="replace").splitlines():
+            m = _LOG_TIME.search(line)
+            if not m:
+                continue
+            if m.group(2).startswith("graph complete"):
+                run.graph_complete = float(m.group(1))
+            elif m.group(2).startswith("phase finished"):
+                run.finished = float(m.group(1))
+
+
+def _link_counters(netns: str) -> dict:
+    """The kernel's packet counters of a host's ``eth0`` (``ip -s -j link``)."""
+    proc = subprocess.run(
+        ["ip", "-n", netns, "-s", "-j", "link", "show", "eth0"], capture_output=True, text=True
+    )
+    try:
+        stats = json.loads(proc.stdout)[0]["stats64"]
+    except (ValueError, IndexError, KeyError):
+        return {}
+    return {"rx_packets": stats["rx"]["packets"], "tx_packets": stats["tx"]["packets"]}
+
+
+def _stop(procs: dict[str, subprocess.Popen], grace: float) -> None:
+    for p in procs.values():
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    end = time.monotonic() + grace
+    while time.monotonic() < end and any(p.poll() is None for p in procs.values()):
+        time.sleep(0.05)
+    for p in procs.values():
+        if p.poll() is None:
+            p.kill()
+        p.wait()
+
+
+def run_fleet(
+    scenario: Path,
+    out: Path,
+    mode: str = "lockstep",
+    rate: float | None = None,
+    duration: float = 3.0,
+    delay: float = 0.0,
+    loss: float = 0.0,
+    seed: int = 0,
+    domain: int = 0,
+    record: bool = True,
+    timeout: float = 300.0,
+) -> FleetRun:
+    """One run across namespaces; ``delay`` [s] one-way, ``loss`` per frame copy.
+
+    Raises ``OSError`` when the network cannot be built.  The bag is ``out/bag``,
+    the processes' output ``out/logs/<host>.{out,err}``.
+    """
+    from formation_control.core.scenario import load_scenario
+
+    sc = load_scenario(scenario)
+    rate = float(rate or sc.rate)
+    out = Path(out)
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    robots = [r.name for r in sc.robots]
+    cmds = fleet_commands(
+        Path(scenario).resolve(), robots, mode, rate, duration, out / "bag" if record else None
+    )
+    run = FleetRun(out=out, duration=duration)
+    switch = subprocess.Popen(
+        [sys.executable, str(LINKEMU), "--hosts", ",".join(cmds), "--delay-ms", repr(delay * 1e3)]
+        + ["--loss", repr(loss), "--seed", str(seed), "--duration", repr(timeout + 30.0)]
+        + ["--counters", str(out / "counters.json")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    line = switch.stdout.readline()
+    if not line.startswith("ready "):
+        switch.wait(timeout=10)
+        raise OSError(f"linkemu did not start: {switch.stderr.read().strip() or line.strip()}")
+    run.hosts = json.loads(line.split(" ", 1)[1])["hosts"]
+    env = dict(os.environ)
+    env.update(
+        ROS_DOMAIN_ID=str(domain),
+        ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET",
+        FASTDDS_BUILTIN_TRANSPORTS="UDPv4",
+        PYTHONUNBUFFERED="1",
+        RCUTILS_LOGGING_BUFFERED_STREAM="0",
+    )
+    env.pop("ROS_STATIC_PEERS", None)
+    procs: dict[str, subprocess.Popen] = {}
+    files = []
+    try:
+        for host, argv in cmds.items():
+            fo = open(out / "logs" / f"{host}.out", "wb")  # noqa: SIM115 - closed below
+            fe = open(out / "logs" / f"{host}.err", "wb")  # noqa: SIM115
+            files += [fo, fe]
+            procs[host] = subprocess.Popen(
+                ["ip", "netns", "exec", run.hosts[host]["netns"]] + argv,
+                stdin=subprocess.DEVNULL,
+                stdout=fo,
+                stderr=fe,
+                env=env,
+                preexec_fn=_batch if mode == "lockstep" else None,
+            )
+        waited = [procs[n] for n in ("supervisor", "recorder") if n in procs]
+        end = time.monotonic() + timeout
+        while any(p.poll() is None for p in waited):
+            if time.monotonic() > end:
+                run.timed_out = True
+                break
+            if any(p.poll() not in (None, 0) for p in procs.values()):
+                break  # a process failed: the fleet cannot finish
+            time.sleep(0.1)
+        _stop({n: p for n, p in procs.items() if p not in waited}, GRACE)
+        _stop(procs, GRACE)
+        run.links = {h: _link_counters(v["netns"]) for h, v in run.hosts.items()}
+    finally:
+        _stop(procs, 0.5)
+        for f in files:
+            f.close()
+        if switch.poll() is None:
+            switch.send_signal(signal.SIGTERM)
+        try:
+            tail, _ = switch.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            switch.kill()
+            tail, _ = switch.communicate()
+    run.returncodes = {n: p.returncode for n, p in procs.items()}
+    for ln in tail.splitlines():
+        if ln.startswith("counters "):
+            run.counters = json.loads(ln.split(" ", 1)[1])
+    _supervisor_times(run)
+    return run
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="netfleet", description=__doc__.split("\n\n")[0])
+    p.add_argument("--scenario", type=Path, default=HERE.parent / "config" / "paper_scenario.yaml")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--rate", type=float, default=None)
+    p.add_argument("--duration", type=float, default=3.0)
+    p.add_argument("--delay-ms", type=float, default=0.0)
+    p.add_argument("--loss", type=float, default=0.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0") or 0))
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--timeout", type=float, default=300.0)
+    a = p.parse_args(argv)
+    reason = namespaces_available()
+    if reason:
+        print(f"netfleet: {reason}", file=sys.stderr)
+        return 2
+    run = run_fleet(
+        a.scenario, a.out, a.mode, a.rate, a.duration, a.delay_ms * 1e-3, a.loss, a.seed,
+        a.domain, timeout=a.timeout,
+    )  # fmt: skip
+    c = run.counters
+    rtf = f"{run.rtf:.3f}" if run.rtf is not None else "n/a"
+    print(
+        f"netfleet: {'ok' if run.ok else 'FAILED'} rc={run.returncodes} RTF={rtf} "
+        f"forwarded={c.get('forwarded')} dropped={c.get('dropped')}"
+    )
+    return 0 if run.ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,85 @@
+"""The formation across "hosts": every process in its own network namespace (issue #13).
+
+The namespaces are joined by the user-space switch ``scripts/linkemu.py`` (this
+kernel has no netem); ``scripts/netfleet.py`` starts the installed executables
+in them with ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` and
+``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``, so every sample crosses a link.  Checked:
+the lockstep bag, analysed by ``formation_analyze``, equals ``formation_sim
+--time sampled`` to 1e-9, over a clean link and over a lossy, delayed one, and
+the traffic went through the switch (its counters and each host's kernel
+counters of ``eth0``).  Skipped, with the reason, where namespaces cannot be
+built (not root, no /dev/net/tun).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIO = REPO / "config" / "paper_scenario.yaml"
+DURATION = 2.0  # s simulated
+
+sys.path.insert(0, str(REPO / "scripts"))
+import netfleet  # noqa: E402
+
+from test_demo import assert_csv_close  # noqa: E402
+
+_reason = netfleet.namespaces_available()
+pytestmark = pytest.mark.skipif(_reason is not None, reason=f"no network namespaces: {_reason}")
+
+
+def _tool(name: str, *args) -> None:
+    exe = shutil.which(name)
+    if exe is None:
+        pytest.skip(f"{name} is not installed (source scripts/env.sh)")
+    proc = subprocess.run([exe, *map(str, args)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, f"{name}: {proc.stderr[-2000:]}"
+
+
+@pytest.fixture(scope="module")
+def sampled_reference(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("sampled")
+    _tool("formation_sim", "--scenario", SCENARIO, "--out", out, "--time", "sampled",
+          "--duration", DURATION, "--quiet")  # fmt: skip
+    return out / "timeseries.csv"
+
+
+@pytest.mark.parametrize(
+    "delay, loss",
+    [(0.0, 0.0), (0.002, 0.01)],
+    ids=["clean-link", "2ms-1pct-loss"],
+)
+def test_lockstep_across_namespaces_is_exact(delay, loss, sampled_reference, tmp_path):
+    domain = 150 + (os.getpid() + int(loss * 100)) % 50
+    run = netfleet.run_fleet(
+        SCENARIO, tmp_path / "run", mode="lockstep", duration=DURATION,
+        delay=delay, loss=loss, seed=7, domain=domain, timeout=240.0,
+    )  # fmt: skip
+    tails = "\n".join(f"--- {h}\n{run.log_tail(h)}" for h in run.returncodes)
+    assert run.ok and all(rc == 0 for rc in run.returncodes.values()), (run.returncodes, tails)
+
+    # the traffic crossed the links: every host sent and received through the switch,
+    # and its kernel counted the same frames on eth0 (nothing went another way)
+    c = run.counters
+    assert c["write_errors"] == 0 and c["in_flight"] == 0, c
+    steps = int(round(DURATION * 1000))
+    for host, port in c["ports"].items():
+        assert port["rx"] > steps and port["tx"] > steps, (host, port)
+        kernel = run.links[host]
+        assert kernel["tx_packets"] == pytest.approx(port["rx"], rel=0.01), (host, kernel, port)
+        assert kernel["rx_packets"] == pytest.approx(port["tx"], rel=0.01), (host, kernel, port)
+    if loss > 0:
+        frames = c["forwarded"] + c["dropped"]
+        assert 0.5 * loss * frames < c["dropped"] < 2 * loss * frames, c
+    else:
+        assert c["dropped"] == 0, c
+
+    # and the run is the sampled reference simulation, every logged column to 1e-9
+    _tool("formation_analyze", run.out / "bag", "--out", tmp_path / "analysis")
+    assert_csv_close(tmp_path / "analysis" / "timeseries.csv", sampled_reference)
