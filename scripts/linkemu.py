@@ -40,7 +40,7 @@ Protocol with the caller: once the network is up, one line on stdout::
 and at exit one line ``counters {...}`` (JSON: per port ``rx`` frames read
 from that host, ``tx`` frames delivered to it, ``dropped`` lost on the way to
 it, ``bytes_rx``/``bytes_tx``; totals ``forwarded``, ``dropped``,
-``write_errors``; the link parameters), also written to ``--counters FILE``.
+``write_errors``, ``cpu_s``; the link parameters), also written to ``--counters FILE``.
 Processes are run in a host with ``ip netns exec <netns> <command>``.
 
     sudo python3 scripts/linkemu.py --hosts a,b,c --delay-ms 2 --loss 0.01 --duration 60
@@ -236,6 +236,7 @@ class Switch:
             "dropped": dropped,
             "write_errors": self.write_errors,
             "in_flight": len(self.queue),
+            "cpu_s": round(time.process_time(), 3),  # this process's CPU: is the switch saturated?
             "ports": self.count,
         }
 

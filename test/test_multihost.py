@@ -27,7 +27,6 @@ DURATION = 2.0  # s simulated
 
 sys.path.insert(0, str(REPO / "scripts"))
 import netfleet  # noqa: E402
-
 from test_demo import assert_csv_close  # noqa: E402
 
 _reason = netfleet.namespaces_available()
