@@ -50,6 +50,37 @@ def test_profile_changes_only_writer_timing():
     assert root.findall("p:data_reader", ns) == [] and root.findall("p:participant", ns) == []
 
 
+def _times(profile: Path, kind: str) -> dict[str, int]:
+    """``{name: ns}`` of the ``<times>`` of the one default ``kind`` profile (no QoS in XML)."""
+    ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    found = ET.parse(profile).getroot().findall(f"p:{kind}", ns)
+    assert len(found) == 1 and found[0].get("is_default_profile") == "true"
+    assert [c.tag.split("}")[1] for c in found[0]] == ["times"]
+    return {
+        c.tag.split("}")[1]: int(c.find("p:sec", ns).text) * 10**9
+        + int(c.find("p:nanosec", ns).text)
+        for c in found[0].find("p:times", ns)
+    }
+
+
+def test_links_profile_has_short_repair_timers_only():
+    """The profile for lossy links (README, "Robots on several machines"): timing only.
+
+    A lost lockstep sample waits for a heartbeat, the end of its nack suppression
+    and both response delays; all of them short.  Exactness over a lossy link with
+    it: ``test_multihost.py``.
+    """
+    links = FASTDDS_PROFILE.with_name("fastdds_profile_links.xml")
+    writer = _times(links, "data_writer")
+    assert writer == {
+        "heartbeatPeriod": 10_000_000,
+        "nackResponseDelay": 0,
+        "nackSupressionDuration": 10_000_000,
+    }
+    assert _times(links, "data_reader") == {"heartbeatResponseDelay": 0}
+    assert "fastdds_profile_links.xml" in (PKG / "setup.py").read_text()  # installed
+
+
 _PUBLISHER = textwrap.dedent(
     """
     import glob, os, sys, time
