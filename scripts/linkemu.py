@@ -33,6 +33,11 @@ or SIGTERM, and when its parent dies (``PR_SET_PDEATHSIG``), and always removes
 its namespaces (closing the fds removes the TAPs).  Stale namespaces of an
 emulator that was SIGKILLed are removed by ``--cleanup-stale``.
 
+``--bridge`` builds the kernel's version instead, for runs without delay or
+loss: a namespace ``<prefix>-switch`` with a bridge and one veth pair per host
+(``eth0`` in the host, the same addresses); the counters are then the bridge
+ports' kernel counters, and this process only waits and cleans up.
+
 Protocol with the caller: once the network is up, one line on stdout::
 
     ready {"hosts": {"h_1": {"netns": "...", "address": "10.213.0.1"}, ...}}
@@ -62,7 +67,15 @@ import subprocess
 import sys
 import time
 
-__all__ = ["Switch", "create_network", "remove_namespaces", "cleanup_stale", "main"]
+__all__ = [
+    "Switch",
+    "create_network",
+    "create_bridge",
+    "bridge_counters",
+    "remove_namespaces",
+    "cleanup_stale",
+    "main",
+]
 
 TUNSETIFF = 0x400454CA
 IFF_TAP = 0x0002
@@ -89,6 +102,18 @@ def _open_tap(name: str) -> int:
     return fd
 
 
+def _configure_host(ns: str, i: int) -> None:
+    """``lo`` and ``eth0`` up, ``eth0`` = 10.213.0.<i>/24 with the multicast route, no IPv6."""
+    subprocess.run(
+        ["ip", "netns", "exec", ns, "sysctl", "-qw", "net.ipv6.conf.all.disable_ipv6=1"],
+        capture_output=True,
+    )
+    _ip("link", "set", "lo", "up", netns=ns)
+    _ip("addr", "add", f"{SUBNET}.{i}/24", "dev", "eth0", netns=ns)
+    _ip("link", "set", "eth0", "up", netns=ns)
+    _ip("route", "add", "224.0.0.0/4", "dev", "eth0", netns=ns)
+
+
 def create_network(hosts: list[str], prefix: str) -> tuple[dict[str, int], dict[str, dict]]:
     """One namespace and TAP per host; returns ``({host: tap fd}, {host: {netns, address}})``.
 
@@ -105,20 +130,68 @@ def create_network(hosts: list[str], prefix: str) -> tuple[dict[str, int], dict[
             fds[host] = _open_tap(tap)
             _ip("link", "set", tap, "netns", ns)
             _ip("link", "set", tap, "name", "eth0", netns=ns)
-            subprocess.run(
-                ["ip", "netns", "exec", ns, "sysctl", "-qw", "net.ipv6.conf.all.disable_ipv6=1"],
-                capture_output=True,
-            )
-            _ip("link", "set", "lo", "up", netns=ns)
-            _ip("addr", "add", f"{SUBNET}.{i}/24", "dev", "eth0", netns=ns)
-            _ip("link", "set", "eth0", "up", netns=ns)
-            _ip("route", "add", "224.0.0.0/4", "dev", "eth0", netns=ns)
+            _configure_host(ns, i)
     except OSError:
         for fd in fds.values():
             os.close(fd)
         remove_namespaces([v["netns"] for v in info.values()])
         raise
     return fds, info
+
+
+def create_bridge(hosts: list[str], prefix: str) -> dict[str, dict]:
+    """The kernel alternative: veth pairs into a bridge in ``<prefix>-switch`` (no delay, loss).
+
+    Returns ``{host: {netns, address, port}}``; ``port`` is the veth end on the bridge.
+    """
+    info: dict[str, dict] = {}
+    sw = f"{prefix}-switch"
+    try:
+        _ip("netns", "add", sw)
+        _ip("link", "add", "br0", "type", "bridge", "mcast_snooping", "0", netns=sw)
+        _ip("link", "set", "br0", "up", netns=sw)
+        for i, host in enumerate(hosts, start=1):
+            ns = f"{prefix}-{host}"
+            _ip("netns", "add", ns)
+            info[host] = {"netns": ns, "address": f"{SUBNET}.{i}", "port": f"p{i}"}
+            _ip("link", "add", f"p{i}", "type", "veth", "peer", "name", "eth0", "netns", ns,
+                netns=sw)  # fmt: skip
+            _ip("link", "set", f"p{i}", "master", "br0", "up", netns=sw)
+            _configure_host(ns, i)
+    except OSError:
+        remove_namespaces([sw] + [v["netns"] for v in info.values()])
+        raise
+    return info
+
+
+def bridge_counters(prefix: str, info: dict[str, dict]) -> dict:
+    """:meth:`Switch.counters` of a bridge, from its ports' kernel counters."""
+    ports = {}
+    for host, v in info.items():
+        proc = subprocess.run(
+            ["ip", "-n", f"{prefix}-switch", "-s", "-j", "link", "show", v["port"]],
+            capture_output=True,
+            text=True,
+        )
+        st = json.loads(proc.stdout)[0]["stats64"]
+        ports[host] = {
+            "rx": st["rx"]["packets"],
+            "tx": st["tx"]["packets"],
+            "dropped": st["tx"]["dropped"],
+            "bytes_rx": st["rx"]["bytes"],
+            "bytes_tx": st["tx"]["bytes"],
+        }
+    return {
+        "bridge": True,
+        "delay_s": 0.0,
+        "loss": 0.0,
+        "forwarded": sum(p["tx"] for p in ports.values()),
+        "dropped": sum(p["dropped"] for p in ports.values()),
+        "write_errors": 0,
+        "in_flight": 0,
+        "cpu_s": 0.0,
+        "ports": ports,
+    }
 
 
 def remove_namespaces(names: list[str]) -> None:
@@ -258,10 +331,13 @@ def _args(argv):
     p.add_argument("--seed", type=int, default=0, help="seed of the loss draws")
     p.add_argument("--duration", type=float, default=600.0, help="stop after this many s")
     p.add_argument("--prefix", default=None, help=f"namespace prefix (default {NS_PREFIX}<pid>)")
+    p.add_argument("--bridge", action="store_true", help="a kernel bridge instead (no delay/loss)")
     p.add_argument("--counters", default=None, help="also write the final counters to this file")
     p.add_argument("--cleanup-stale", action="store_true", help="remove namespaces of dead runs")
     a = p.parse_args(argv)
     a.hosts = [h for h in a.hosts.split(",") if h]
+    if a.bridge and (a.delay_ms or a.loss):
+        p.error("--bridge has no delay or loss")
     if a.delay_ms < 0 or not 0.0 <= a.loss < 1.0 or a.duration <= 0:
         p.error("need --delay-ms >= 0, 0 <= --loss < 1, --duration > 0")
     if len(a.hosts) > 250 or any(not re.fullmatch(r"[A-Za-z0-9_]{1,40}", h) for h in a.hosts):
@@ -291,6 +367,8 @@ def main(argv=None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    if a.bridge:
+        return _run_bridge(a, prefix, deadline)
     try:
         fds, info = create_network(a.hosts, prefix)
     except OSError as exc:
@@ -306,13 +384,36 @@ def main(argv=None) -> int:
         for fd in fds.values():
             os.close(fd)
         remove_namespaces([v["netns"] for v in info.values()])
-    counters = switch.counters()
+    _report(a, switch.counters())
+    return 0
+
+
+def _run_bridge(a, prefix: str, deadline: float) -> int:
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    try:
+        info = create_bridge(a.hosts, prefix)
+    except OSError as exc:
+        print(f"linkemu: cannot build the network: {exc}", file=sys.stderr)
+        return 1
+    try:
+        print("ready " + json.dumps({"hosts": info}), flush=True)
+        while not stop and time.monotonic() < deadline:
+            time.sleep(min(0.2, max(0.0, deadline - time.monotonic())))
+        counters = bridge_counters(prefix, info)
+    finally:
+        remove_namespaces([f"{prefix}-switch"] + [v["netns"] for v in info.values()])
+    _report(a, counters)
+    return 0
+
+
+def _report(a, counters: dict) -> None:
     text = json.dumps(counters)
     if a.counters:
         with open(a.counters, "w", encoding="utf-8") as fh:
             fh.write(text + "\n")
     print("counters " + text, flush=True)
-    return 0
 
 
 if __name__ == "__main__":

@@ -3,7 +3,8 @@
 
 One namespace per process (``recorder``, ``exosystem``, ``robot_1`` ..
 ``robot_n``, ``supervisor``), joined by the user-space switch of
-``scripts/linkemu.py`` (one-way delay, seeded loss, packet counters).  The
+``scripts/linkemu.py`` (one-way delay, seeded loss, packet counters) or by a
+kernel bridge (``--bridge``).  The
 installed executables are started directly, as on separate machines, with the
 parameters ``formation_demo`` gives them, and with
 
@@ -33,10 +34,18 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["FleetRun", "namespaces_available", "run_fleet", "fleet_commands", "main"]
+__all__ = [
+    "FleetRun",
+    "namespaces_available",
+    "run_fleet",
+    "fleet_commands",
+    "profile_path",
+    "main",
+]
 
 HERE = Path(__file__).resolve().parent
 LINKEMU = HERE / "linkemu.py"
+LINKS_PROFILE = "fastdds_profile_links.xml"
 GRACE = 3.0  # s between SIGINT and SIGKILL of the remaining processes
 _LOG_TIME = re.compile(r"\[(\d+\.\d+)\] \[[^\]]*supervisor[^\]]*\]: (.*)")
 
@@ -55,6 +64,14 @@ def namespaces_available() -> str | None:
         return f"ip netns add failed: {made.stderr.strip()}"
     subprocess.run(["ip", "netns", "del", probe], capture_output=True)
     return None
+
+
+def profile_path(profile: str) -> str:
+    """The Fast DDS profile file of ``"default"``, ``"links"`` or a path."""
+    from formation_control.nodes.common import FASTDDS_PROFILE
+
+    named = {"default": FASTDDS_PROFILE, "links": FASTDDS_PROFILE.with_name(LINKS_PROFILE)}
+    return str(named.get(profile, profile))
 
 
 def _exe(name: str) -> str:
@@ -196,8 +213,15 @@ def run_fleet(
     domain: int = 0,
     record: bool = True,
     timeout: float = 300.0,
+    profile: str | None = None,
+    bridge: bool = False,
 ) -> FleetRun:
     """One run across namespaces; ``delay`` [s] one-way, ``loss`` per frame copy.
+
+    ``profile``: ``"default"`` (the package's profile), ``"links"``
+    (``fastdds_profile_links.xml``) or a file, given to every process as
+    ``FASTRTPS_DEFAULT_PROFILES_FILE``; ``None`` leaves the environment as it is.
+    ``bridge``: a kernel bridge instead of the user-space switch (no delay, no loss).
 
     Raises ``OSError`` when the network cannot be built.  The bag is ``out/bag``,
     the processes' output ``out/logs/<host>.{out,err}``.
@@ -213,10 +237,12 @@ def run_fleet(
         Path(scenario).resolve(), robots, mode, rate, duration, out / "bag" if record else None
     )
     run = FleetRun(out=out, duration=duration)
+    if bridge and (delay or loss):
+        raise ValueError("a bridge has no delay or loss")
+    link = ["--bridge"] if bridge else ["--delay-ms", repr(delay * 1e3), "--loss", repr(loss)]
     switch = subprocess.Popen(
-        [sys.executable, str(LINKEMU), "--hosts", ",".join(cmds), "--delay-ms", repr(delay * 1e3)]
-        + ["--loss", repr(loss), "--seed", str(seed), "--duration", repr(timeout + 30.0)]
-        + ["--counters", str(out / "counters.json")],
+        [sys.executable, str(LINKEMU), "--hosts", ",".join(cmds), *link, "--seed", str(seed)]
+        + ["--duration", repr(timeout + 30.0), "--counters", str(out / "counters.json")],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -235,6 +261,8 @@ def run_fleet(
         RCUTILS_LOGGING_BUFFERED_STREAM="0",
     )
     env.pop("ROS_STATIC_PEERS", None)
+    if profile is not None:
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = profile_path(profile)
     procs: dict[str, subprocess.Popen] = {}
     files = []
     try:
@@ -293,15 +321,23 @@ def main(argv=None) -> int:
     p.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0") or 0))
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--timeout", type=float, default=300.0)
+    p.add_argument("--profile", default=None, help="default, links or a Fast DDS XML file")
+    p.add_argument("--bridge", action="store_true", help="kernel bridge, no delay/loss")
     a = p.parse_args(argv)
     reason = namespaces_available()
     if reason:
         print(f"netfleet: {reason}", file=sys.stderr)
         return 2
-    run = run_fleet(
-        a.scenario, a.out, a.mode, a.rate, a.duration, a.delay_ms * 1e-3, a.loss, a.seed,
-        a.domain, timeout=a.timeout,
-    )  # fmt: skip
+    try:
+        run = run_fleet(
+            a.scenario, a.out, a.mode, a.rate, a.duration, a.delay_ms * 1e-3, a.loss, a.seed,
+            a.domain, timeout=a.timeout, profile=a.profile, bridge=a.bridge,
+        )  # fmt: skip
+    except KeyboardInterrupt:  # the processes and the network are gone already (finally)
+        return 130
+    except OSError as exc:
+        print(f"netfleet: {exc}", file=sys.stderr)
+        return 1
     c = run.counters
     rtf = f"{run.rtf:.3f}" if run.rtf is not None else "n/a"
     print(

@@ -1,14 +1,16 @@
 """The formation across "hosts": every process in its own network namespace (issue #13).
 
-The namespaces are joined by the user-space switch ``scripts/linkemu.py`` (this
-kernel has no netem); ``scripts/netfleet.py`` starts the installed executables
+The namespaces are joined by a kernel bridge, or by the user-space switch
+``scripts/linkemu.py`` (this kernel has no netem) with delay and loss;
+``scripts/netfleet.py`` starts the installed executables
 in them with ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` and
 ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``, so every sample crosses a link.  Checked:
 the lockstep bag, analysed by ``formation_analyze``, equals ``formation_sim
---time sampled`` to 1e-9, over a clean link and over a lossy, delayed one, and
-the traffic went through the switch (its counters and each host's kernel
-counters of ``eth0``).  Skipped, with the reason, where namespaces cannot be
-built (not root, no /dev/net/tun).
+--time sampled`` to 1e-9, over the bridge (the default Fast DDS profile) and
+over a lossy, delayed switch (``fastdds_profile_links.xml``, fast repair), and
+the traffic went over the links (the bridge's or the switch's port counters
+against each host's kernel counters of ``eth0``).  Skipped, with the reason,
+where namespaces cannot be built (not root, no /dev/net/tun).
 """
 
 from __future__ import annotations
@@ -50,21 +52,24 @@ def sampled_reference(tmp_path_factory) -> Path:
 
 
 @pytest.mark.parametrize(
-    "delay, loss",
-    [(0.0, 0.0), (0.002, 0.01)],
-    ids=["clean-link", "2ms-1pct-loss"],
+    "bridge, delay, loss, profile",
+    [(True, 0.0, 0.0, "default"), (False, 0.002, 0.01, "links")],
+    ids=["bridge", "switch-2ms-1pct-loss"],
 )
-def test_lockstep_across_namespaces_is_exact(delay, loss, sampled_reference, tmp_path):
+def test_lockstep_across_namespaces_is_exact(
+    bridge, delay, loss, profile, sampled_reference, tmp_path
+):
+    """A kernel bridge with the package's Fast DDS profile; the lossy switch with the links one."""
     domain = 150 + (os.getpid() + int(loss * 100)) % 50
     run = netfleet.run_fleet(
-        SCENARIO, tmp_path / "run", mode="lockstep", duration=DURATION,
-        delay=delay, loss=loss, seed=7, domain=domain, timeout=240.0,
+        SCENARIO, tmp_path / "run", mode="lockstep", duration=DURATION, delay=delay,
+        loss=loss, seed=7, domain=domain, timeout=240.0, profile=profile, bridge=bridge,
     )  # fmt: skip
     tails = "\n".join(f"--- {h}\n{run.log_tail(h)}" for h in run.returncodes)
     assert run.ok and all(rc == 0 for rc in run.returncodes.values()), (run.returncodes, tails)
 
-    # the traffic crossed the links: every host sent and received through the switch,
-    # and its kernel counted the same frames on eth0 (nothing went another way)
+    # the traffic crossed the links: every host sent and received through the bridge
+    # or switch, and its kernel counted the same frames on eth0 (nothing went another way)
     c = run.counters
     assert c["write_errors"] == 0 and c["in_flight"] == 0, c
     steps = int(round(DURATION * 1000))
