@@ -319,7 +319,7 @@ def _parent_death_signal() -> None:
         import ctypes
 
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except Exception:  # noqa: BLE001 - not Linux: rely on --duration
+    except Exception:
         pass
 
 
@@ -359,7 +359,7 @@ def main(argv=None) -> int:
     prefix = a.prefix or f"{NS_PREFIX}{os.getpid()}"
     switch = None
 
-    def on_signal(signum, frame):  # noqa: ANN001
+    def on_signal(signum, frame):
         if switch is not None:
             switch.stop = True
         else:

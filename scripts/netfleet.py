@@ -153,7 +153,7 @@ def _batch() -> None:
         import ctypes
 
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
-    except Exception:  # noqa: BLE001
+    except Exception:
         pass
     try:
         os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
@@ -267,8 +267,8 @@ def run_fleet(
     files = []
     try:
         for host, argv in cmds.items():
-            fo = open(out / "logs" / f"{host}.out", "wb")  # noqa: SIM115 - closed below
-            fe = open(out / "logs" / f"{host}.err", "wb")  # noqa: SIM115
+            fo = open(out / "logs" / f"{host}.out", "wb")
+            fe = open(out / "logs" / f"{host}.err", "wb")
             files += [fo, fe]
             procs[host] = subprocess.Popen(
                 ["ip", "netns", "exec", run.hosts[host]["netns"]] + argv,
