@@ -103,44 +103,28 @@ class FusedLayout:
     of the first block ``ρ[r, j]``; ``W_in (ū; V̇)`` = ``(N ū | N M¹(V̇))``.
     """
 
-    m: int
-    p: int
+    NM0_Z: slice
+    NM1_Z: slice
+    KZ_Z: slice
+    HNM0_Z: slice
+    HNM1_Z: slice
+    rho: slice
+    R0_a: slice
+    N_ubar: slice
+    NM1_Vdot: slice
 
-    @property
-    def NM0_Z(self) -> slice:
-        return slice(0, self.m)
-
-    @property
-    def NM1_Z(self) -> slice:
-        return slice(self.m, 2 * self.m)
-
-    @property
-    def KZ_Z(self) -> slice:
-        return slice(2 * self.m, 2 * self.m + 2)
-
-    @property
-    def HNM0_Z(self) -> slice:
-        return slice(2 * self.m + 2, 3 * self.m + 2)
-
-    @property
-    def HNM1_Z(self) -> slice:
-        return slice(3 * self.m + 2, 4 * self.m + 2)
-
-    @property
-    def rho(self) -> slice:
-        return slice(0, 2 * self.p)
-
-    @property
-    def R0_a(self) -> slice:
-        return slice(2 * self.p, 2 * self.p + 2)
-
-    @property
-    def N_ubar(self) -> slice:
-        return slice(0, self.m)
-
-    @property
-    def NM1_Vdot(self) -> slice:
-        return slice(self.m, 2 * self.m)
+    @classmethod
+    def of(cls, m: int, p: int) -> FusedLayout:
+        """The layout for exosystem dimension ``m`` and ``p`` parameters."""
+        cuts = np.cumsum([0, m, m, 2, m, m])  # the blocks of W_Z Z
+        wz = [slice(int(a), int(b)) for a, b in zip(cuts[:-1], cuts[1:])]
+        return cls(
+            *wz,
+            rho=slice(0, 2 * p),
+            R0_a=slice(2 * p, 2 * p + 2),
+            N_ubar=slice(0, m),
+            NM1_Vdot=slice(m, 2 * m),
+        )
 
 
 @dataclass(frozen=True)
@@ -257,7 +241,7 @@ class Controller:
             Wabt=_transposed(Wab),
             Wint=_transposed(Win),
             Gammat=_transposed(self.Gamma),
-            layout=FusedLayout(m, p),
+            layout=FusedLayout.of(m, p),
         )
         self._disc: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._disc_t: dict[float, tuple[np.ndarray, np.ndarray]] = {}

@@ -3,6 +3,7 @@ exosystems, gains and schedule for any number of robots (docs/scenario.md).
 
 :func:`load_scenario` validates everything on load and raises
 :class:`ScenarioError` whose message is one line naming the offending key.
+One cohesive thing, the schema and its validation, hence one module.
 """
 
 from __future__ import annotations

@@ -9,6 +9,9 @@
   samples, exact exosystem transition.  The step functions are those of
   :class:`~.group.RobotGroup`, which the ROS nodes instantiate for one robot, so
   both call the same code.
+
+One cohesive thing, the reference simulation (both time modes, the measurements
+they form and what they log), hence one module.
 """
 
 from __future__ import annotations

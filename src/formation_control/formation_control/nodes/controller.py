@@ -67,35 +67,22 @@ class ControllerNode(RobotNode):
         self.stale = 0
         self.frame = f"{name}/base_link"
         self._u_codec = cv.WrenchCodec(self.frame)
-        self.stepping = _STEPPING[self.mode](self)
+        self.stepping = self.STEPPING[self.mode](self)
 
     # --------------------------------------------------------- subscriptions
     def on_odom(self, msg: bytes) -> None:
         """``/robot_i/odom`` (over DDS or in-process)."""
-        got = cv.odom_from_cdr(msg, self.step_rate)
-        if got is None:
-            self.drop(topic_odom(self.robot_id))
-        else:
-            self.stepping.on_odom(got)
+        if (s := self.decode(cv.odom_from_cdr, msg, topic_odom(self.robot_id))) is not None:
+            self.stepping.on_odom(s)
 
     def on_edge(self, l: int, msg: bytes) -> None:
         """``/formation/edge_l`` (over DDS or in-process)."""
-        got = cv.edge_from_cdr(msg, self.step_rate)
-        if got is None:
-            self.drop(topic_edge(l))
-        else:
-            self.stepping.on_edge(l, got)
+        if (s := self.decode(cv.edge_from_cdr, msg, topic_edge(l))) is not None:
+            self.stepping.on_edge(l, s)
 
     def compute_now(self, publish: bool = True) -> None:
         """Real time with the in-process link: u for the plant's step just sensed."""
         self.stepping.tick(publish)
-
-    def on_schedule(self, sch) -> None:
-        if not isinstance(self.stepping, _STEPPING[sch.mode]):  # the schedule's mode rules
-            self.stepping = _STEPPING[sch.mode](self)
-
-    def start(self) -> None:
-        self.stepping.start()
 
     # --------------------------------------------------------------- one step
     def compute(
@@ -229,4 +216,4 @@ class RealtimeController:
         c.compute(k, od, e, last=(k >= sch.n_steps), elapsed=elapsed, publish=publish)
 
 
-_STEPPING = {"lockstep": LockstepController, "realtime": RealtimeController}
+ControllerNode.STEPPING = {"lockstep": LockstepController, "realtime": RealtimeController}

@@ -86,37 +86,23 @@ class PlantNode(RobotNode):
         q, nu = self.group.initial_plant()
         self.q, self.nu = q[0].tolist(), nu[0].tolist()  # (x_A, y_A, φ), (v_f, v_a) at self.k
         self.k = -1
-        self.stepping = _STEPPING[self.mode](self)
+        self.stepping = self.STEPPING[self.mode](self)
 
     # --------------------------------------------------------- subscriptions
     def on_control(self, msg: bytes) -> None:
         """``/robot_i/control`` (over DDS or in-process)."""
-        got = cv.wrench_from_cdr(msg, self.step_rate)
-        if got is None:
-            self.drop(topic_control(self.robot_id))
-        else:
-            self.stepping.on_control(got)
+        if (s := self.decode(cv.wrench_from_cdr, msg, topic_control(self.robot_id))) is not None:
+            self.stepping.on_control(s)
 
     def on_disturbance(self, msg: bytes) -> None:
-        got = cv.wrench_from_cdr(msg, self.step_rate)
-        if got is None:
-            self.drop(topic_disturbance(self.robot_id))
-        else:
-            self.stepping.on_disturbance(got)
+        if (
+            s := self.decode(cv.wrench_from_cdr, msg, topic_disturbance(self.robot_id))
+        ) is not None:
+            self.stepping.on_disturbance(s)
 
     def on_neighbour(self, j: int, msg: bytes) -> None:
-        got = cv.odom_from_cdr(msg, self.step_rate)
-        if got is None:
-            self.drop(topic_odom(self.names[j]))
-        else:
-            self.stepping.on_neighbour(j, got)
-
-    def on_schedule(self, sch) -> None:
-        if not isinstance(self.stepping, _STEPPING[sch.mode]):  # the schedule's mode rules
-            self.stepping = _STEPPING[sch.mode](self)
-
-    def start(self) -> None:
-        self.stepping.start()
+        if (s := self.decode(cv.odom_from_cdr, msg, topic_odom(self.names[j]))) is not None:
+            self.stepping.on_neighbour(j, s)
 
     # ------------------------------------------------------ shared by both modes
     def advance(self, u, d0, d1) -> None:
@@ -294,4 +280,4 @@ class RealtimePlant:
                 p.send_edge(l, r, rd, latest, publish)
 
 
-_STEPPING = {"lockstep": LockstepPlant, "realtime": RealtimePlant}
+PlantNode.STEPPING = {"lockstep": LockstepPlant, "realtime": RealtimePlant}

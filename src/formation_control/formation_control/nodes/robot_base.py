@@ -59,6 +59,22 @@ class RobotNode(FormationNode):
         for key, val in kv.items():
             self.log.setdefault(key, []).append(val)
 
+    STEPPING: dict[str, type] = {}  # mode -> stepping strategy (set by the subclass)
+
+    def on_schedule(self, sch) -> None:
+        if not isinstance(self.stepping, self.STEPPING[sch.mode]):  # the schedule's mode rules
+            self.stepping = self.STEPPING[sch.mode](self)
+
+    def start(self) -> None:
+        self.stepping.start()
+
+    def decode(self, decoder, msg: bytes, topic: str):
+        """``decoder(msg, rate)``, or ``None`` after counting the message as dropped."""
+        got = decoder(msg, self.step_rate)
+        if got is None:
+            self.drop(topic)
+        return got
+
     @property
     def max_catch_up(self) -> int:
         """Steps one real-time tick may integrate (``CATCH_UP_S`` of elapsed time)."""
