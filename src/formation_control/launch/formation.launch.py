@@ -1,11 +1,30 @@
-"""Launch the four-robot formation: one `formation_robot` process per robot in the scenario,
-the exosystem, the supervisor (sim clock + schedule) and optionally the recorder.
+"""Launch a formation run: the processes of ``formation_control.contract.processes``.
 
-    ros2 launch formation_control formation.launch.py \
-        scenario:=/path/to/scenario.yaml mode:=lockstep rate:=1000.0 record:=true
+    ros2 launch formation_control formation.launch.py                      # paper scenario
+    ros2 launch formation_control formation.launch.py record:=true duration:=5 bag:=/tmp/run1
+    ros2 launch formation_control formation.launch.py scenario:=/path/s.yaml mode:=realtime
+
+One ``formation_robot`` process per robot of the scenario (namespace ``/<robot>``), the
+exosystem, the visualizer, the supervisor and, with ``record:=true``, the recorder: the
+same list ``formation_demo`` starts.  The launch ends by itself, with status 0, once the
+supervisor (and the recorder) have exited after the run; a process that dies before that
+shuts the others down and makes ``ros2 launch`` exit 1, naming the process.
 """
 
 import os
+import signal
+import time
+
+ARGUMENTS = {
+    "scenario": ("", "scenario YAML (default: the installed config/paper_scenario.yaml)"),
+    "mode": ("lockstep", "lockstep (deterministic, on /clock) or realtime (wall-clock timers)"),
+    "rate": ("0", "control/plant rate [Hz]; 0 = the scenario's controller.rate"),
+    "duration": ("0", "simulated seconds; 0 = the scenario's schedule.duration"),
+    "record": ("false", "also run formation_recorder (true/false)"),
+    "bag": ("", "bag directory to create with record:=true (default: ./formation_bag_<time>)"),
+    "visualize": ("true", "run formation_visualizer (markers and paths for RViz/Foxglove)"),
+    "output": ("screen", "process output: screen or log"),
+}
 
 
 def _default_scenario():
@@ -15,67 +34,120 @@ def _default_scenario():
     return os.path.join(share, "config", "paper_scenario.yaml")
 
 
-def _robot_names(scenario_path):
-    import yaml
+class LaunchArgumentError(Exception):
+    """A bad launch argument (ros2 launch prints the message and exits 1)."""
 
-    with open(scenario_path, encoding="utf-8") as f:
-        data = yaml.safe_load(f) or {}
-    robots = data.get("robots") or []
-    names = [str(r["name"]) for r in robots if isinstance(r, dict) and "name" in r]
-    if not names:
-        raise RuntimeError(f"{scenario_path}: 'robots' must be a list of entries with a 'name'")
-    return names
+
+def _number(name, text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise LaunchArgumentError(f"launch argument {name}:={text!r} is not a number") from None
+    if not value >= 0:
+        raise LaunchArgumentError(f"launch argument {name}:={text} must be >= 0")
+    return value
+
+
+def _flag(name, text):
+    low = text.strip().lower()
+    if low not in ("true", "false"):
+        raise LaunchArgumentError(f"launch argument {name}:={text!r} must be true or false")
+    return low == "true"
+
+
+def _why(returncode):
+    if returncode is not None and returncode < 0:
+        try:
+            return f"killed by {signal.Signals(-returncode).name}"
+        except ValueError:
+            return f"killed by signal {-returncode}"
+    return f"exit code {returncode}"
 
 
 def _launch_setup(context, *args, **kwargs):
-    from launch.actions import LogInfo
-    from launch.conditions import IfCondition
-    from launch.substitutions import LaunchConfiguration
+    from launch.actions import EmitEvent, LogInfo, RegisterEventHandler
+    from launch.event_handlers import OnProcessExit
+    from launch.events import Shutdown
     from launch_ros.actions import Node
 
-    scenario = os.path.abspath(os.path.expanduser(LaunchConfiguration("scenario").perform(context)))
-    mode = LaunchConfiguration("mode").perform(context)
-    rate = float(LaunchConfiguration("rate").perform(context))
-    output = LaunchConfiguration("output").perform(context)
-    common = {"scenario": scenario, "mode": mode, "rate": rate, "use_sim_time": True}
+    from formation_control.contract.processes import MODES, run_processes
+    from formation_control.core.scenario import ScenarioError, load_scenario
 
-    # No `name=` overrides: a formation_robot process holds two nodes (controller and plant,
-    # namespace /robot_i) and a __node remap would rename both. Parameters go to every node.
-    actions = [LogInfo(msg=f"formation_control: scenario {scenario}, mode {mode}, rate {rate}")]
-    for name in _robot_names(scenario):
+    unknown = sorted(set(context.launch_configurations) - set(ARGUMENTS))
+    if unknown:
+        raise LaunchArgumentError(
+            f"unknown launch argument(s) {', '.join(unknown)}; "
+            f"the arguments are {', '.join(ARGUMENTS)} (see ros2 launch -s)"
+        )
+    cfg = context.launch_configurations
+    scenario = cfg["scenario"] or _default_scenario()
+    scenario = os.path.abspath(os.path.expanduser(scenario))
+    try:
+        sc = load_scenario(scenario)
+    except (ScenarioError, OSError) as exc:
+        raise LaunchArgumentError(f"scenario {scenario}: {exc}") from None
+    mode = cfg["mode"]
+    if mode not in MODES:
+        raise LaunchArgumentError(f"launch argument mode:={mode!r}: one of {', '.join(MODES)}")
+    rate = _number("rate", cfg["rate"])
+    duration = _number("duration", cfg["duration"])
+    record = _flag("record", cfg["record"])
+    bag = None
+    if record:
+        bag = cfg["bag"] or os.path.join(os.getcwd(), time.strftime("formation_bag_%Y%m%d-%H%M%S"))
+        bag = os.path.abspath(os.path.expanduser(bag))
+        if os.path.exists(bag):
+            raise LaunchArgumentError(f"bag {bag} exists already; choose another bag:=DIR")
+    procs = run_processes(
+        scenario,
+        [r.name for r in sc.robots],
+        mode=mode,
+        rate=rate,
+        duration=duration,
+        bag=bag,
+        visualize=_flag("visualize", cfg["visualize"]),
+    )
+    output = cfg["output"]
+    actions = [
+        LogInfo(
+            msg=f"formation_control: scenario {scenario}, mode {mode}, "
+            f"rate {rate or sc.rate:g} Hz, duration {duration or sc.schedule.duration:g} s"
+            + (f", bag {bag}" if bag else "")
+        )
+    ]
+    required = {p.name for p in procs if p.required}
+    exited = set()
+
+    def on_exit(event, ctx):
+        name = event.action.name
+        label = next((p.name for p in procs if name.startswith(p.name + "-")), name)
+        if event.returncode != 0 and not ctx.is_shutdown:
+            # an exception makes ros2 launch shut everything down and exit 1
+            raise RuntimeError(
+                f"formation_control: process {label} (pid {event.pid}) died: "
+                f"{_why(event.returncode)}; stopping the run"
+            )
+        if event.returncode == 0 and label in required:
+            exited.add(label)
+            if exited == required and not ctx.is_shutdown:
+                return [EmitEvent(event=Shutdown(reason="run finished"))]
+        return None
+
+    for p in procs:
         actions.append(
             Node(
                 package="formation_control",
-                executable="formation_robot",
+                executable=p.executable,
+                exec_name=p.name,
+                namespace=p.namespace or None,
+                parameters=[dict(p.parameters)],
                 output=output,
-                parameters=[dict(common, robot_id=name)],
+                # the nodes stop cleanly on SIGINT within 2 s; SIGTERM after 5 s is a fallback
+                sigterm_timeout="5",
+                sigkill_timeout="5",
             )
         )
-    actions.append(
-        Node(
-            package="formation_control",
-            executable="formation_exosystem",
-            output=output,
-            parameters=[common],
-        )
-    )
-    actions.append(
-        Node(
-            package="formation_control",
-            executable="formation_supervisor",
-            output=output,
-            parameters=[common],
-        )
-    )
-    actions.append(
-        Node(
-            package="formation_control",
-            executable="formation_recorder",
-            output=output,
-            parameters=[common],
-            condition=IfCondition(LaunchConfiguration("record")),
-        )
-    )
+    actions.append(RegisterEventHandler(OnProcessExit(on_exit=on_exit)))
     return actions
 
 
@@ -85,25 +157,8 @@ def generate_launch_description():
 
     return LaunchDescription(
         [
-            DeclareLaunchArgument(
-                "scenario",
-                default_value=_default_scenario(),
-                description="Scenario YAML (robots, graph, schedule, control)",
-            ),
-            DeclareLaunchArgument(
-                "mode",
-                default_value="lockstep",
-                description="Stepping mode passed to every process (e.g. lockstep)",
-            ),
-            DeclareLaunchArgument(
-                "rate", default_value="1000.0", description="Control/plant rate in Hz"
-            ),
-            DeclareLaunchArgument(
-                "record", default_value="false", description="Also start formation_recorder"
-            ),
-            DeclareLaunchArgument(
-                "output", default_value="screen", description="Process output: screen or log"
-            ),
-            OpaqueFunction(function=_launch_setup),
+            DeclareLaunchArgument(k, default_value=v, description=d)
+            for k, (v, d) in ARGUMENTS.items()
         ]
+        + [OpaqueFunction(function=_launch_setup)]
     )

@@ -23,6 +23,8 @@ from .common import (
     resolve_rate,
 )
 
+WAIT_LOG_PERIOD = 3.0  # s between "waiting for ..." lines before the start
+
 PARAMS = {
     "scenario": ("", "path to the scenario YAML"),
     "mode": ("lockstep", "lockstep (bit-exact with simulate_sampled) or realtime (timers, ZOH)"),
@@ -36,12 +38,40 @@ PARAMS = {
 }
 
 
-def declare(node: Node, extra: dict | None = None) -> dict:
-    """Declare the common (and ``extra``) parameters with descriptions; return their values."""
+_TYPE_NAMES = {bool: "a bool", int: "an integer", float: "a double", str: "a string"}
+
+
+def _type_error(name: str, default: object, rclpy_text: str) -> str:
+    given = rclpy_text.split(" to '", 1)[-1].split("' of type", 1)[0]
+    want = _TYPE_NAMES.get(type(default), f"a {type(default).__name__}")
+    hint = ""
+    if isinstance(default, float):
+        try:
+            hint = f" (write {float(given)!r})"
+        except ValueError:
+            pass
+    return f"parameter {name!r} must be {want}{hint}, not {given!r}"
+
+
+def declare(node: Node, extra: dict | None = None, common: bool = True) -> dict:
+    """Declare the common (and ``extra``) parameters, read-only, with descriptions.
+
+    Read-only: every value is used once, at construction, so a change at run time
+    would be silently ignored; ``ros2 param set`` is refused instead.  A value of
+    the wrong type (``-p rate:=1000`` for a double) is a :class:`ConfigError`.
+    Returns the values.
+    """
+    from rclpy.exceptions import InvalidParameterTypeException
+
     values = {}
-    for name, (default, desc) in {**PARAMS, **(extra or {})}.items():
+    for name, (default, desc) in {**(PARAMS if common else {}), **(extra or {})}.items():
         if not node.has_parameter(name):
-            node.declare_parameter(name, default, ParameterDescriptor(description=desc))
+            try:
+                node.declare_parameter(
+                    name, default, ParameterDescriptor(description=desc, read_only=True)
+                )
+            except InvalidParameterTypeException as exc:
+                raise ConfigError(_type_error(name, default, str(exc))) from None
         values[name] = node.get_parameter(name).value
     return values
 
@@ -78,6 +108,37 @@ class FormationNode(Node):
         self._warned: dict[str, float] = {}
         self.create_subscription(String, TOPIC_SCHEDULE, self._on_schedule, QOS_LATCHED)
         self.create_subscription(String, TOPIC_PHASE, self._on_phase, QOS_LATCHED)
+        self._wait_timer = self.create_timer(WAIT_LOG_PERIOD, self._log_waiting, clock=self._steady)
+
+    # ------------------------------------------------------------------ waiting
+    def topic_source(self, topic: str) -> str:
+        """Who publishes ``topic`` (for the waiting log); overridden where known."""
+        return ""
+
+    def waiting_for(self) -> list[str]:
+        """What the start barrier still lacks: the schedule, publishers, subscribers."""
+        out = []
+        if self.schedule is None:
+            out.append(f"the supervisor's schedule on {TOPIC_SCHEDULE}")
+        for sub in self.subscriptions:
+            topic = sub.topic_name
+            if topic in (TOPIC_SCHEDULE, TOPIC_PHASE) or self.count_publishers(topic) > 0:
+                continue
+            src = self.topic_source(topic)
+            out.append(f"a publisher on {topic}" + (f" ({src})" if src else ""))
+        for pub, n in self._barrier_pubs:
+            have = pub.get_subscription_count()
+            if have < n:
+                out.append(f"subscribers of {pub.topic_name} ({have}/{n})")
+        return out
+
+    def _log_waiting(self) -> None:
+        if self.ready:
+            self._wait_timer.cancel()
+            return
+        missing = self.waiting_for()
+        if missing:
+            self.get_logger().info("waiting for " + "; ".join(missing))
 
     # ------------------------------------------------------------ schedule/phase
     def _on_schedule(self, msg: String) -> None:

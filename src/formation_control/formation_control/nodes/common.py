@@ -35,7 +35,10 @@ __all__ = [
     "topic_edge",
     "expected_subscribers",
     "make_executor",
+    "print_help",
+    "robot_identity",
     "run_nodes",
+    "wants_help",
     "use_fastdds_profile",
     "FASTDDS_PROFILE",
 ]
@@ -250,6 +253,78 @@ def make_executor():
         return SingleThreadedExecutor()
 
 
+def wants_help(args=None) -> bool:
+    """``-h``/``--help`` among the program's own arguments (before ``--ros-args``)."""
+    argv = list(sys.argv[1:] if args is None else args)
+    if "--ros-args" in argv:
+        argv = argv[: argv.index("--ros-args")]
+    return "-h" in argv or "--help" in argv
+
+
+def print_help(prog: str, summary: str, params: dict, stream=None) -> int:
+    """The ``--help`` text: usage and every parameter with its default and description."""
+    stream = stream or sys.stdout
+    lines = [
+        f"usage: ros2 run formation_control {prog} --ros-args [-r __ns:=NS] "
+        "[-p NAME:=VALUE ...] [--params-file FILE]",
+        "",
+        summary.strip(),
+        "",
+        "parameters (read-only once the node runs; rclpy's use_sim_time as well):",
+    ]
+    width = max(len(n) for n in params)
+    for name, (default, desc) in params.items():
+        kind = type(default).__name__ if not isinstance(default, list) else "string array"
+        kind = {"float": "double", "int": "integer", "str": "string", "bool": "bool"}.get(
+            kind, kind
+        )
+        lines.append(f"  {name:<{width}}  {kind}, default {default!r}: {desc}")
+    stream.write("\n".join(lines) + "\n")
+    return 0
+
+
+class StopSignals:
+    """SIGINT/SIGTERM while spinning: resolve the run's future and let spinning end.
+
+    Nothing else happens in the handler: the context stays valid until every node
+    (with its timers and publishers) is destroyed, so no callback can publish into
+    a shut-down context (rclpy's own handlers shut the context down at once, from
+    the signal, while a callback may still be publishing: ``Failed to publish:
+    publisher's context is invalid``).
+    """
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self._future = None
+        self._old: dict = {}
+
+    def install(self, future) -> None:  # noqa: ANN001
+        import signal
+
+        self._future = future
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._handler)
+
+    def _handler(self, signum, _frame) -> None:  # noqa: ANN001
+        if self.received is None:
+            self.received = signum
+        if self._future is not None and not self._future.done():
+            self._future.set_result("signal")
+
+    def restore_exit(self) -> None:
+        """After spinning: a further signal ends the process at once with status 0."""
+        import signal
+
+        def _exit(_signum, _frame):  # noqa: ANN001
+            raise SystemExit(0)
+
+        for sig in self._old:
+            signal.signal(sig, _exit)
+
+
+SPIN_SLICE = 0.1  # s: the Python signal handler runs between slices at the latest
+
+
 def run_node(prog: str, make_node, args=None) -> int:
     """``main`` of a one-node executable: run ``make_node()`` until it reports finished."""
     from rclpy.task import Future
@@ -267,34 +342,35 @@ def run_nodes(prog: str, build, args=None) -> int:
     """Common ``main``: init, ``build() -> (nodes, done_future)``, spin, clean shutdown.
 
     Configuration errors (:class:`ConfigError`) print one line on stderr and
-    return 2.  SIGINT/SIGTERM resolve the done future, so spinning ends
-    normally and every node is destroyed.
+    return 2.  SIGINT/SIGTERM resolve the done future (:class:`StopSignals`),
+    so spinning ends normally, every node is destroyed, then the context is
+    shut down; the status is 0.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
     use_fastdds_profile()
-    # rclpy's own SIGINT/SIGTERM handlers (C level): they shut the context down, which
-    # wakes the executor even inside C++ spin (a Python-level handler would not run there).
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.ALL)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes = []
+    stop = StopSignals()
     try:
         try:
             nodes, done = build()
         except ConfigError as exc:
             print(f"{prog}: error: {exc}", file=sys.stderr)
             return 2
-
         settle_heap()
         executor = make_executor()
         for n in nodes:
             executor.add_node(n)
+        stop.install(done)
         try:
             while rclpy.ok() and not done.done():
-                executor.spin_until_future_complete(done, timeout_sec=1.0)
+                executor.spin_until_future_complete(done, timeout_sec=SPIN_SLICE)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
+        stop.restore_exit()
         for n in nodes:
             closer = getattr(n, "report", None)
             if closer is not None:
@@ -308,3 +384,76 @@ def run_nodes(prog: str, build, args=None) -> int:
                 pass
         if rclpy.ok():
             rclpy.try_shutdown()
+
+
+# ------------------------------------------------------------- robot identity
+def _ros_arg_pairs(args) -> list[tuple[str, str]]:
+    """``(flag, value)`` pairs of the ``--ros-args`` sections of a command line."""
+    argv = list(sys.argv if args is None else args)
+    out = []
+    inside = False
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--ros-args":
+            inside = True
+        elif a == "--":
+            inside = False
+        elif (
+            inside
+            and a in ("-r", "--remap", "-p", "--param", "--params-file")
+            and i + 1 < len(argv)
+        ):
+            out.append((a, argv[i + 1]))
+            i += 1
+        i += 1
+    return out
+
+
+def robot_identity(args=None, node_name: str = "plant") -> tuple[str, str]:
+    """``(robot_id, namespace)`` of ``formation_robot`` from its command line.
+
+    The robot is named by its ROS namespace (``-r __ns:=/robot_1``, what a launch
+    file's ``namespace=`` gives) or by ``-p robot_id:=robot_1`` (also from a
+    ``/**:`` entry of a ``--params-file``); with both they must agree.  Node-keyed
+    parameter entries (``/robot_1/plant:``) then apply as usual.
+    """
+    import yaml
+
+    ns = None
+    rid = None
+    for flag, value in _ros_arg_pairs(args):
+        if flag in ("-r", "--remap"):
+            key, _, target = value.partition(":=")
+            if key in ("__ns", f"{node_name}:__ns"):
+                ns = target
+        elif flag in ("-p", "--param"):
+            key, _, target = value.partition(":=")
+            if key in ("robot_id", f"{node_name}:robot_id"):
+                rid = yaml.safe_load(target) if target else ""
+        else:
+            try:
+                with open(value, encoding="utf-8") as fh:
+                    data = yaml.safe_load(fh) or {}
+            except (OSError, yaml.YAMLError):
+                continue  # rcl reports an unreadable parameter file itself
+            for key in ("/**", "**"):
+                entry = data.get(key) if isinstance(data, dict) else None
+                params = entry.get("ros__parameters") if isinstance(entry, dict) else None
+                if isinstance(params, dict) and "robot_id" in params:
+                    rid = params["robot_id"]
+    if rid is not None and not isinstance(rid, str):
+        raise ConfigError(f"parameter 'robot_id' must be a string, not {rid!r}")
+    if ns is not None:
+        ns = "/" + ns.strip("/")
+        from_ns = ns.rsplit("/", 1)[-1]
+        if rid and rid != from_ns:
+            raise ConfigError(f"parameter robot_id {rid!r} does not match the namespace {ns!r}")
+        if not from_ns:
+            raise ConfigError("the namespace must name the robot, e.g. -r __ns:=/robot_1")
+        return from_ns, ns
+    if not rid:
+        raise ConfigError(
+            "which robot? give its namespace (--ros-args -r __ns:=/robot_1) or -p robot_id:=robot_1"
+        )
+    return rid, f"/{rid}"

@@ -25,14 +25,16 @@ from formation_control.core.scenario import Scenario
 from formation_control.core.simulation import RobotGroup
 
 from . import conversions as cv
-from .base import FormationNode
+from .base import PARAMS, FormationNode
 from .common import (
     QOS_CLOCK,
     QOS_DIST,
     ConfigError,
     expected_subscribers,
+    print_help,
     run_node,
     topic_disturbance,
+    wants_help,
 )
 
 __all__ = ["ExosystemNode", "main"]
@@ -115,6 +117,8 @@ class ExosystemNode(FormationNode):
 
 
 def main(args=None) -> int:
+    if wants_help(args):
+        return print_help("formation_exosystem", __doc__.split("\n\n")[0], {**PARAMS, **EXO_PARAMS})
     return run_node("formation_exosystem", ExosystemNode, args)
 
 

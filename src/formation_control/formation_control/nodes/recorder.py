@@ -63,9 +63,21 @@ from formation_control.tools.bag_reader import (
     scenario_topics,
 )
 
+from .base import ConfigError, declare
+from .common import print_help, wants_help
+
 __all__ = ["BagRecorder", "RecorderError", "RecorderNode", "main", "topics_from_scenario"]
 
 EXCLUDED = ("/rosout", "/parameter_events")
+
+
+REC_PARAMS = {
+    "output": ("", "bag directory to create (must not exist); required"),
+    "scenario": ("", "scenario YAML; derives the topic list"),
+    "stop_on_finished": (True, "stop when /formation/phase says 'finished'"),
+    "drain_time": (0.5, "wall seconds to keep recording after 'finished'"),
+    "executor": ("events", "executor: events (rclpy EventsExecutor) or single"),
+}
 
 
 class RecorderError(Exception):
@@ -238,42 +250,15 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs) -> None:  # noqa: ANN003
         super().__init__("formation_recorder", **kwargs)
-        ro = {"read_only": True}
-        self.declare_parameter(
-            "output",
-            "",
-            ParameterDescriptor(description="bag directory to create (must not exist)", **ro),
-        )
+        try:
+            declare(self, REC_PARAMS, common=False)
+        except ConfigError as exc:
+            raise RecorderError(str(exc)) from None
         self.declare_parameter(
             "topics",
             Parameter.Type.STRING_ARRAY,
             ParameterDescriptor(
-                description="topics to record; empty = from scenario or discover", **ro
-            ),
-        )
-        self.declare_parameter(
-            "scenario",
-            "",
-            ParameterDescriptor(description="scenario YAML; derives the topic list", **ro),
-        )
-        self.declare_parameter(
-            "stop_on_finished",
-            True,
-            ParameterDescriptor(description="stop when /formation/phase says 'finished'", **ro),
-        )
-        self.declare_parameter(
-            "drain_time",
-            0.5,
-            ParameterDescriptor(
-                description="wall seconds to keep recording after 'finished'", **ro
-            ),
-        )
-
-        self.declare_parameter(
-            "executor",
-            "events",
-            ParameterDescriptor(
-                description="executor: events (rclpy EventsExecutor) or single", **ro
+                description="topics to record; empty = from scenario or discover", read_only=True
             ),
         )
 
@@ -481,6 +466,10 @@ def main(args: list[str] | None = None) -> int:
 
     from .common import settle_heap, use_fastdds_profile
 
+    if wants_help(args):
+        summary = __doc__.split("\n\n")[0]
+        topics = {"topics": ([], "topics to record; empty = from scenario or discover")}
+        return print_help("formation_recorder", summary, {**REC_PARAMS, **topics})
     use_fastdds_profile()
     # Our own SIGINT/SIGTERM handlers: they only resolve the 'done' future, so spin
     # returns normally and the bag is closed in the finally below.

@@ -46,7 +46,6 @@ import sys
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
 from formation_control.core import kernel
@@ -55,21 +54,21 @@ from formation_control.core.scenario import Scenario, ScenarioError
 from formation_control.core.simulation import RobotGroup
 
 from . import conversions as cv
-from .base import FormationNode, declare
+from .base import PARAMS, FormationNode
 from .common import (
     QOS_DATA,
     QOS_DIST,
     ConfigError,
-    check_mode,
     expected_subscribers,
-    load_checked_scenario,
-    resolve_rate,
+    print_help,
+    robot_identity,
     run_nodes,
     topic_control,
     topic_disturbance,
     topic_edge,
     topic_estimates,
     topic_odom,
+    wants_help,
 )
 
 __all__ = ["PlantNode", "ControllerNode", "main", "build_robot"]
@@ -90,11 +89,19 @@ class _RobotNode(FormationNode):
             name, namespace=f"/{robot_id}", scenario=scenario, extra_params=ROBOT_PARAMS, **kwargs
         )
         self.robot_id = robot_id
+        given = self.params["robot_id"]
+        if given and given != robot_id:
+            raise ConfigError(
+                f"parameter robot_id {given!r} of {self.get_fully_qualified_name()} does not "
+                f"match the robot {robot_id!r} (its namespace)"
+            )
         try:
             self.i = self.sc.robot_index(robot_id)
         except ScenarioError as exc:
             raise ConfigError(str(exc)) from None
         self.stale_age = float(self.params["stale_age"])
+        if self.stale_age <= 0:
+            raise ConfigError(f"parameter 'stale_age' must be > 0, not {self.stale_age}")
         self.group = RobotGroup(self.sc, [self.i])
         # the per-step math on floats, bit for bit the group code (core/kernel.py)
         self.kernel = RobotKernel(self.group)
@@ -105,6 +112,19 @@ class _RobotNode(FormationNode):
         self.graph = g
         self.d_ac_all = [float(r.d_ac) for r in self.sc.robots]
         self.log: dict[str, list] = {}
+
+    def topic_source(self, topic: str) -> str:
+        for l in range(self.graph.n_edges):
+            if topic == topic_edge(l):
+                return f"{self.sc.robots[int(self.graph.positive[l])].name}'s plant"
+        for r in self.sc.robots:
+            if topic == topic_odom(r.name):
+                return f"{r.name}'s plant"
+            if topic == topic_control(r.name):
+                return f"{r.name}'s controller"
+            if topic == topic_disturbance(r.name):
+                return "formation_exosystem"
+        return ""
 
     def _log(self, **kv) -> None:
         for key, val in kv.items():
@@ -516,27 +536,6 @@ class ControllerNode(_RobotNode):
 
 
 # ============================================================================== main
-def read_robot_config(args=None):
-    """Read and validate the parameters with a short-lived hidden node."""
-    boot = Node("_formation_robot_config", start_parameter_services=False)
-    try:
-        p = declare(boot, ROBOT_PARAMS)
-        sc = load_checked_scenario(p["scenario"])
-        check_mode(p["mode"])
-        resolve_rate(p["rate"], sc)
-        if not p["robot_id"]:
-            raise ConfigError("parameter 'robot_id' is required (e.g. robot_1)")
-        try:
-            sc.robot_index(p["robot_id"])
-        except ScenarioError as exc:
-            raise ConfigError(str(exc)) from None
-        if float(p["stale_age"]) <= 0:
-            raise ConfigError(f"parameter 'stale_age' must be > 0, not {p['stale_age']}")
-        return p["robot_id"], sc
-    finally:
-        boot.destroy_node()
-
-
 class IntraProcess:
     """In-process delivery between a robot's plant and controller (like rclcpp's
     intra-process communication): the publisher's serialized message is handed to
@@ -575,9 +574,12 @@ def build_robot(robot_id: str, scenario: Scenario, **kwargs) -> list[FormationNo
 def main(args=None) -> int:
     from rclpy.task import Future
 
+    if wants_help(args):
+        return print_help("formation_robot", __doc__.split("\n\n")[0], {**PARAMS, **ROBOT_PARAMS})
+
     def build():
-        robot_id, sc = read_robot_config()
-        nodes = build_robot(robot_id, sc)
+        robot_id, _ns = robot_identity(args)
+        nodes = build_robot(robot_id, None)
         done = Future()
 
         def check():

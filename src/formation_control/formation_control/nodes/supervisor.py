@@ -31,7 +31,7 @@ from std_msgs.msg import Float64MultiArray, String
 from formation_control.core.scenario import Scenario
 
 from . import conversions as cv
-from .base import FormationNode
+from .base import PARAMS, FormationNode
 from .common import (
     QOS_CLOCK,
     QOS_DATA,
@@ -41,8 +41,10 @@ from .common import (
     ConfigError,
     Schedule,
     expected_subscribers,
+    print_help,
     run_node,
     topic_estimates,
+    wants_help,
 )
 
 __all__ = ["SupervisorNode", "main"]
@@ -86,6 +88,12 @@ class SupervisorNode(FormationNode):
         self._graph_timer = self.create_timer(0.05, self._check_graph, clock=self._steady)
         self._rt_timer = None
 
+    def waiting_for(self) -> list[str]:
+        miss = getattr(self, "_missing", None) or self.missing()
+        if len(miss) > 10:
+            miss = miss[:10] + [f"{len(miss) - 10} more topics"]
+        return ["the graph: " + ", ".join(miss)] if miss else []
+
     def _on_schedule(self, msg: String) -> None:  # our own schedule: nothing to do
         pass
 
@@ -107,12 +115,11 @@ class SupervisorNode(FormationNode):
             return
         miss = self.missing()
         if miss:
-            self.get_logger().info(
-                f"waiting for the graph: {', '.join(miss[:4])}", throttle_duration_sec=2.0
-            )
+            self._missing = miss
             return
         self._graph_timer.cancel()
         self.started = True
+        self.ready = True  # nothing more to wait for
         sch = self.own_schedule
         sch.start_time = time.time()
         self._wall0 = time.monotonic()
@@ -177,6 +184,10 @@ class SupervisorNode(FormationNode):
 
 
 def main(args=None) -> int:
+    if wants_help(args):
+        return print_help(
+            "formation_supervisor", __doc__.split("\n\n")[0], {**PARAMS, **SUP_PARAMS}
+        )
     return run_node("formation_supervisor", SupervisorNode, args)
 
 

@@ -188,6 +188,7 @@ def executable(name: str) -> list[str]:
         "formation_exosystem": "exosystem",
         "formation_supervisor": "supervisor",
         "formation_recorder": "recorder",
+        "formation_visualizer": "visualizer",
     }[name]
     return [
         sys.executable,
@@ -196,23 +197,11 @@ def executable(name: str) -> list[str]:
     ]
 
 
-def _ros_args(params: dict) -> list[str]:
-    out = ["--ros-args"]
-    for key, value in params.items():
-        if isinstance(value, bool):
-            text = "true" if value else "false"
-        elif isinstance(value, float):
-            text = repr(float(value))  # always with a '.', so ROS types it as a double
-        else:
-            text = str(value)
-        out += ["-p", f"{key}:={text}"]
-    return out
-
-
 @dataclass
 class Child:
     name: str
     cmd: list[str]
+    required: bool = False  # the run is over when every required child has exited
     proc: subprocess.Popen | None = None
     out_path: Path | None = None
     err_path: Path | None = None
@@ -487,53 +476,18 @@ class _Signals:
 
 
 def _children(args, scenario) -> list[Child]:
-    record = not args.no_record
-    sc = str(args.scenario)
-    common = {"scenario": sc, "mode": args.mode, "rate": float(args.rate)}
-    # lockstep: simulated time from /clock; real time: the nodes' timers run on the
-    # wall clock (the supervisor still publishes /clock, at the log rate)
-    sim_time = args.mode == "lockstep"
-    kids: list[Child] = []
-    if record:
-        kids.append(
-            Child(
-                "recorder",
-                executable("formation_recorder")
-                + _ros_args(
-                    {"output": str(args.out / "bag"), "scenario": sc, "use_sim_time": True}
-                ),
-            )
-        )
-    kids.append(
-        Child(
-            "exosystem",
-            executable("formation_exosystem")
-            + _ros_args({**common, "expect_recorder": record, "use_sim_time": sim_time}),
-        )
+    """The run's processes (:func:`~formation_control.contract.processes.run_processes`)."""
+    from formation_control.contract.processes import ros_arguments, run_processes
+
+    procs = run_processes(
+        args.scenario,
+        [r.name for r in scenario.robots],
+        mode=args.mode,
+        rate=float(args.rate),
+        duration=float(args.duration),
+        bag=None if args.no_record else args.out / "bag",
     )
-    for r in scenario.robots:
-        kids.append(
-            Child(
-                r.name,
-                executable("formation_robot")
-                + _ros_args(
-                    {
-                        **common,
-                        "robot_id": r.name,
-                        "expect_recorder": record,
-                        "use_sim_time": sim_time,
-                    }
-                ),
-            )
-        )
-    kids.append(
-        Child(
-            "supervisor",
-            executable("formation_supervisor")
-            + _ros_args({**common, "expect_recorder": record, "duration": float(args.duration)}),
-        )
-    )
-    return kids
+    return [Child(p.name, executable(p.executable) + ros_arguments(p), p.required) for p in procs]
 
 
 def _say(text: str, stream=None) -> None:
@@ -583,7 +537,7 @@ def run(args, scenario) -> int:
                 listener = Listener()
             except Exception as exc:  # noqa: BLE001 - progress is optional
                 _say(f"[demo] no progress display: {exc}", sys.stderr)
-        waited_for = {"supervisor"} | ({"recorder"} if not args.no_record else set())
+        waited_for = {c.name for c in group.children if c.required}
         started = time.monotonic()
         last_t, last_change = None, time.monotonic()
         sup_done_at = None

@@ -1,0 +1,120 @@
+"""The processes of a formation run, described once (rclpy-free).
+
+``formation_demo`` and ``launch/formation.launch.py`` both start exactly the
+list :func:`run_processes` returns, so the two cannot drift apart:
+
+============  =======================  ==========  ==============================  ========
+process       executable               namespace   parameters (besides scenario)   required
+============  =======================  ==========  ==============================  ========
+recorder      formation_recorder       /           output, use_sim_time            yes
+exosystem     formation_exosystem      /           mode, rate, expect_recorder     no
+robot_i       formation_robot          /robot_i    robot_id, mode, rate, ...       no
+visualizer    formation_visualizer     /           use_sim_time                    no
+supervisor    formation_supervisor     /           mode, rate, duration, ...       yes
+============  =======================  ==========  ==============================  ========
+
+*Required* processes are the ones the run waits for: the run is over when
+each of them has exited with status 0 (the supervisor after ``finished``, the
+recorder after it closed the bag); every other process ends by itself on the
+``finished`` phase, or is stopped then.  A process exiting with a non-zero
+status before that is a failed run.
+
+``use_sim_time`` follows the mode: lockstep nodes run on the supervisor's
+``/clock``; in real time the robots and the exosystem run on wall-clock
+timers.  The recorder and the visualizer always stamp with ``/clock``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+__all__ = ["Process", "run_processes", "ros_arguments", "MODES"]
+
+MODES = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True)
+class Process:
+    """One process of the run: ``ros2 run formation_control <executable> --ros-args ...``."""
+
+    name: str  # short label (log file name, launch process name)
+    executable: str
+    parameters: dict = field(default_factory=dict)
+    namespace: str = ""  # "" = the root namespace
+    required: bool = False
+
+
+def run_processes(
+    scenario_path: str | Path,
+    robot_names: list[str],
+    mode: str = "lockstep",
+    rate: float = 0.0,
+    duration: float = 0.0,
+    bag: str | Path | None = None,
+    visualize: bool = True,
+) -> list[Process]:
+    """The processes of one run, in start order.
+
+    ``rate`` and ``duration`` of 0 mean the scenario's own; ``bag`` (a directory
+    that must not exist) adds the recorder, and every node then waits for its
+    subscriptions at the start barrier (``expect_recorder``).  The robots'
+    names come from the scenario (``robots[*].name``).
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}, not {mode!r}")
+    record = bag is not None
+    sc = str(scenario_path)
+    common = {"scenario": sc, "mode": mode, "rate": float(rate), "expect_recorder": record}
+    sim_time = mode == "lockstep"
+    out: list[Process] = []
+    if record:
+        out.append(
+            Process(
+                "recorder",
+                "formation_recorder",
+                {"output": str(bag), "scenario": sc, "use_sim_time": True},
+                required=True,
+            )
+        )
+    out.append(Process("exosystem", "formation_exosystem", {**common, "use_sim_time": sim_time}))
+    for name in robot_names:
+        out.append(
+            Process(
+                name,
+                "formation_robot",
+                {**common, "robot_id": name, "use_sim_time": sim_time},
+                namespace=f"/{name}",
+            )
+        )
+    if visualize:
+        out.append(
+            Process("visualizer", "formation_visualizer", {"scenario": sc, "use_sim_time": True})
+        )
+    out.append(
+        Process(
+            "supervisor",
+            "formation_supervisor",
+            {**common, "duration": float(duration)},
+            required=True,
+        )
+    )
+    return out
+
+
+def _param_text(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(float(value))  # always with a '.', so ROS types it as a double
+    return str(value)
+
+
+def ros_arguments(process: Process) -> list[str]:
+    """The ``--ros-args`` of ``process`` on a command line (namespace remap and ``-p``)."""
+    out = ["--ros-args"]
+    if process.namespace:
+        out += ["-r", f"__ns:={process.namespace}"]
+    for key, value in process.parameters.items():
+        out += ["-p", f"{key}:={_param_text(value)}"]
+    return out

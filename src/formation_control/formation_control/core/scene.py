@@ -1,0 +1,50 @@
+"""What a 3D view of the fleet shows at one instant (numpy only).
+
+The visualizer node and the docs' rendering draw this; nothing here is control
+law, only geometry of the model (eq. (4): front point ``r_i = p_i + d_ac,i
+[cos φ_i, sin φ_i]``) and of the graph (the desired relative positions ``z*``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import front_point
+from .scenario import Scenario
+
+
+@dataclass
+class Scene:
+    """One frame: ``base (N,2)``, ``heading (N,)``, ``front (N,2)``, ``desired (N,2)``,
+    ``edges (M,2)`` (index pairs positive, negative end), ``scale`` (a marker size [m])."""
+
+    base: np.ndarray
+    heading: np.ndarray
+    front: np.ndarray
+    desired: np.ndarray
+    edges: np.ndarray
+    scale: float
+
+
+def formation_scale(sc: Scenario) -> float:
+    """A length for markers: a tenth of the desired formation's diameter (at least 0.05 m)."""
+    desired = sc.graph.desired_positions()
+    span = float(np.max(np.linalg.norm(desired[:, None, :] - desired[None, :, :], axis=-1)))
+    return max(0.1 * span, 0.05)
+
+
+def scene(sc: Scenario, q: np.ndarray) -> Scene:
+    """The frame of the fleet state ``q (N,3)`` = ``(x_A, y_A, φ)`` per robot.
+
+    The desired formation is placed where the fleet converges to it: the formation
+    (translation-invariant, ``z*`` fixes relative positions only) centred at the
+    front points' current centroid.
+    """
+    q = np.asarray(q, dtype=float).reshape(sc.n_robots, 3)
+    d_ac = np.array([r.d_ac for r in sc.robots])
+    front = front_point(q, d_ac)
+    desired = sc.graph.desired_positions() + front.mean(axis=0)
+    edges = np.stack([np.asarray(sc.graph.positive), np.asarray(sc.graph.negative)], axis=1)
+    return Scene(q[:, :2].copy(), q[:, 2].copy(), front, desired, edges, formation_scale(sc))

@@ -1,0 +1,194 @@
+"""``formation_visualizer``: what RViz and Foxglove show of a run, in the ``world`` frame.
+
+At the log rate (one frame per ``simulation.log_rate`` period of the run's
+steps) it publishes
+
+* ``/formation/markers`` (``visualization_msgs/MarkerArray``): every robot as an
+  arrow along its heading with its name, the graph's edges between the front
+  points, and the desired formation (points and edges) placed where the fleet
+  converges (:func:`formation_control.core.scene.scene`);
+* ``/<robot>/path`` (``nav_msgs/Path``): each robot's path so far.
+
+It reads the robots' ``/<robot>/odom`` best-effort (it never slows the run
+down) and decodes only the first message of every log period; the geometry
+comes from ``core/scene.py``.  It stops on the ``finished`` phase like the
+other nodes.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+from geometry_msgs.msg import Point, PoseStamped
+from nav_msgs.msg import Odometry, Path
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from formation_control.core.scenario import Scenario
+from formation_control.core.scene import Scene, scene
+
+from . import conversions as cv
+from .base import PARAMS, FormationNode
+from .common import print_help, run_node, topic_odom, wants_help
+
+__all__ = ["VisualizerNode", "main", "TOPIC_MARKERS", "topic_path", "scene_markers"]
+
+TOPIC_MARKERS = "/formation/markers"
+FRAME = "world"
+VIS_PARAMS = {
+    "max_path_poses": (5000, "poses kept per robot path (oldest dropped)"),
+}
+QOS_VIEW = QoSProfile(
+    depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE
+)
+# best effort: a slow visualizer loses samples instead of back-pressuring the plants
+QOS_ODOM_VIEW = QoSProfile(
+    depth=100, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT
+)
+
+_PALETTE = [
+    (0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16),
+    (0.58, 0.4, 0.74), (0.55, 0.34, 0.29), (0.89, 0.47, 0.76), (0.5, 0.5, 0.5),
+]  # fmt: skip
+
+
+def topic_path(name: str) -> str:
+    return f"/{name}/path"
+
+
+def _color(i: int, a: float = 1.0) -> ColorRGBA:
+    r, g, b = _PALETTE[i % len(_PALETTE)]
+    return ColorRGBA(r=r, g=g, b=b, a=a)
+
+
+def _yaw_quaternion(pose, phi: float) -> None:
+    pose.orientation.z = math.sin(phi / 2.0)
+    pose.orientation.w = math.cos(phi / 2.0)
+
+
+def scene_markers(sc: Scenario, s: Scene, stamp) -> MarkerArray:  # noqa: ANN001
+    """The MarkerArray of one :class:`~formation_control.core.scene.Scene`."""
+    out = MarkerArray()
+
+    def marker(ns: str, mid: int, mtype: int) -> Marker:
+        m = Marker()
+        m.header.frame_id = FRAME
+        m.header.stamp = stamp
+        m.ns, m.id, m.type, m.action = ns, mid, mtype, Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.frame_locked = False
+        out.markers.append(m)
+        return m
+
+    L = s.scale
+    for i, r in enumerate(sc.robots):
+        m = marker("robots", i, Marker.ARROW)
+        m.pose.position.x, m.pose.position.y = float(s.base[i, 0]), float(s.base[i, 1])
+        _yaw_quaternion(m.pose, float(s.heading[i]))
+        m.scale.x, m.scale.y, m.scale.z = L, 0.3 * L, 0.3 * L
+        m.color = _color(i)
+        t = marker("names", i, Marker.TEXT_VIEW_FACING)
+        t.pose.position.x, t.pose.position.y = float(s.front[i, 0]), float(s.front[i, 1])
+        t.pose.position.z = 0.6 * L
+        t.scale.z = 0.5 * L
+        t.color = _color(i)
+        t.text = r.name
+    edges = marker("edges", 0, Marker.LINE_LIST)
+    edges.scale.x = 0.06 * L
+    edges.color = ColorRGBA(r=0.2, g=0.2, b=0.2, a=0.9)
+    desired_edges = marker("desired_edges", 0, Marker.LINE_LIST)
+    desired_edges.scale.x = 0.04 * L
+    desired_edges.color = ColorRGBA(r=0.5, g=0.5, b=0.5, a=0.6)
+    for a, b in s.edges:
+        for pts, pos in ((edges.points, s.front), (desired_edges.points, s.desired)):
+            pts.append(Point(x=float(pos[a, 0]), y=float(pos[a, 1])))
+            pts.append(Point(x=float(pos[b, 0]), y=float(pos[b, 1])))
+    desired = marker("desired", 0, Marker.SPHERE_LIST)
+    desired.scale.x = desired.scale.y = desired.scale.z = 0.3 * L
+    desired.color = ColorRGBA(r=0.0, g=0.0, b=0.0, a=0.35)
+    for i in range(sc.n_robots):
+        desired.points.append(Point(x=float(s.desired[i, 0]), y=float(s.desired[i, 1])))
+        desired.colors.append(_color(i, 0.5))
+    return out
+
+
+class VisualizerNode(FormationNode):
+    def __init__(self, scenario: Scenario | None = None, **kwargs):
+        super().__init__(
+            "formation_visualizer", scenario=scenario, extra_params=VIS_PARAMS, **kwargs
+        )
+        sc = self.sc
+        self.names = [r.name for r in sc.robots]
+        self.max_poses = int(self.params["max_path_poses"])
+        self.pub_markers = self.create_publisher(MarkerArray, TOPIC_MARKERS, QOS_VIEW)
+        self.pub_paths = [self.create_publisher(Path, topic_path(n), QOS_VIEW) for n in self.names]
+        self.paths = [Path() for _ in self.names]
+        for p in self.paths:
+            p.header.frame_id = FRAME
+        self.samples: dict[int, dict[int, tuple]] = {}  # log period -> robot -> q
+        self.last_period = -1
+        self.frames = 0
+        for i, n in enumerate(self.names):
+            self.create_subscription(
+                Odometry, topic_odom(n), lambda m, i=i: self._on_odom(i, m), QOS_ODOM_VIEW, raw=True
+            )
+
+    def _on_odom(self, i: int, raw: bytes) -> None:
+        sch = self.schedule
+        if sch is None:
+            return
+        got = cv.odom_from_cdr(raw, sch.rate)
+        if got is None:
+            self.drop(topic_odom(self.names[i]))
+            return
+        k, q, _nu = got
+        period = k // sch.log_every
+        if period <= self.last_period:
+            return
+        per = self.samples.setdefault(period, {})
+        if i in per:
+            return
+        per[i] = (k, q)
+        if len(per) == len(self.names):
+            self._publish(period, per)
+
+    def _publish(self, period: int, per: dict) -> None:
+        import numpy as np
+
+        self.last_period = period
+        for old in [p for p in self.samples if p <= period]:
+            del self.samples[old]
+        k = min(kq[0] for kq in per.values())
+        stamp = cv.step_to_time(k, self.schedule.rate)
+        q = np.array([per[i][1] for i in range(len(self.names))])
+        s = scene(self.sc, q)
+        self.pub_markers.publish(scene_markers(self.sc, s, stamp))
+        for i, path in enumerate(self.paths):
+            pose = PoseStamped()
+            pose.header.frame_id = FRAME
+            pose.header.stamp = stamp
+            pose.pose.position.x, pose.pose.position.y = float(s.base[i, 0]), float(s.base[i, 1])
+            _yaw_quaternion(pose.pose, float(s.heading[i]))
+            path.poses.append(pose)
+            if len(path.poses) > self.max_poses:
+                del path.poses[0]
+            path.header.stamp = stamp
+            self.pub_paths[i].publish(path)
+        self.frames += 1
+
+    def report(self) -> None:
+        self.get_logger().info(f"shutdown: {self.frames} frames, dropped={self.dropped}")
+
+
+def main(args=None) -> int:
+    if wants_help(args):
+        return print_help(
+            "formation_visualizer", __doc__.split("\n\n")[0], {**PARAMS, **VIS_PARAMS}
+        )
+    return run_node("formation_visualizer", VisualizerNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
