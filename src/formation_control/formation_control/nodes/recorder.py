@@ -36,6 +36,9 @@ down.  The bag is closed (``metadata.yaml`` written) on every path.
 from __future__ import annotations
 
 import importlib
+import json
+import math
+import re
 import signal
 import sys
 import time
@@ -69,6 +72,7 @@ from .common import print_help, wants_help
 __all__ = ["BagRecorder", "RecorderError", "RecorderNode", "main", "topics_from_scenario"]
 
 EXCLUDED = ("/rosout", "/parameter_events")
+TF_TYPE = "tf2_msgs/msg/TFMessage"
 
 
 REC_PARAMS = {
@@ -170,13 +174,104 @@ class BagRecorder:
         if self.closed:
             return
         self.closed = True
+        # rosbags names itself as the distribution; the bag is a Jazzy bag (MCAP's
+        # embedded metadata record and metadata.yaml alike)
+        storage = getattr(self._writer, "storage", None)
+        if storage is not None:
+            close_storage = storage.close
+            storage.close = lambda version, meta: close_storage(version, _jazzy(meta))
         self._writer.close()
+        meta = self.path / "metadata.yaml"
+        if meta.is_file():
+            meta.write_text(_jazzy(meta.read_text(encoding="utf-8")), encoding="utf-8")
 
     def __enter__(self) -> BagRecorder:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+ROS_DISTRO = "jazzy"
+
+
+def _jazzy(metadata_text: str) -> str:
+    return metadata_text.replace("ros_distro: rosbags", f"ros_distro: {ROS_DISTRO}")
+
+
+# --------------------------------------------------------------------------- tf
+class TfFromOdometry:
+    """``/tf`` (``world`` -> ``<robot>/base_link``) from the recorded odometry, at the log
+    steps, and ``/tf_static`` (``<robot>/base_link`` -> ``<robot>/front``, the front point
+    at ``d_ac`` ahead, the frames of the edge measurements), serialized with the rosbags
+    typestore: no tf2 package is needed.
+    """
+
+    def __init__(self, bag: BagRecorder, d_ac: dict[str, float]) -> None:
+        self.bag = bag
+        self.d_ac = d_ac
+        self.rate = 0.0
+        self.log_every = 0
+        ts = bag.typestore
+        self._ts = ts
+        self._types = {n.rsplit("/", 1)[-1]: ts.types[n] for n in (
+            "tf2_msgs/msg/TFMessage",
+            "geometry_msgs/msg/TransformStamped",
+            "geometry_msgs/msg/Transform",
+            "geometry_msgs/msg/Vector3",
+            "geometry_msgs/msg/Quaternion",
+            "std_msgs/msg/Header",
+            "builtin_interfaces/msg/Time",
+        )}  # fmt: skip
+        bag.add_topic("/tf", TF_TYPE, make_qos(100))
+        bag.add_topic("/tf_static", TF_TYPE, make_qos(1, transient_local=True))
+        self._write_tf = bag.writer_for("/tf")
+        self._write_static = bag.writer_for("/tf_static")
+        self._static_done = False
+
+    def _transform(self, stamp, parent, child, x, y, phi):  # noqa: ANN001, ANN202
+        t = self._types
+        return t["TransformStamped"](
+            header=t["Header"](stamp=stamp, frame_id=parent),
+            child_frame_id=child,
+            transform=t["Transform"](
+                translation=t["Vector3"](x=x, y=y, z=0.0),
+                rotation=t["Quaternion"](x=0.0, y=0.0, z=math.sin(phi / 2), w=math.cos(phi / 2)),
+            ),
+        )
+
+    def _serialize(self, transforms) -> bytes:  # noqa: ANN001
+        msg = self._types["TFMessage"](transforms=transforms)
+        return bytes(self._ts.serialize_cdr(msg, TF_TYPE))
+
+    def on_schedule(self, rate: float, log_every: int, log_ns: int) -> None:
+        self.rate, self.log_every = float(rate), int(log_every)
+        if self._static_done:
+            return
+        self._static_done = True
+        stamp = self._types["Time"](sec=0, nanosec=0)
+        tfs = [
+            self._transform(stamp, f"{n}/base_link", f"{n}/front", float(d), 0.0, 0.0)
+            for n, d in self.d_ac.items()
+        ]
+        self._write_static(log_ns, self._serialize(tfs))
+
+    def on_odom(self, robot: str, raw: bytes, log_ns: int) -> None:
+        """Write the robot's transform if ``raw`` (its odometry) is at a log step."""
+        if not self.log_every:
+            return
+        from .conversions import odom_from_cdr
+
+        stamp = cdr_stamp(raw)
+        if stamp is None or round((stamp[0] + 1e-9 * stamp[1]) * self.rate) % self.log_every:
+            return
+        got = odom_from_cdr(raw, self.rate)
+        if got is None:
+            return
+        _k, q, _nu = got
+        t = self._types["Time"](sec=stamp[0], nanosec=stamp[1])
+        tf = self._transform(t, "world", f"{robot}/base_link", q[0], q[1], q[2])
+        self._write_tf(log_ns, self._serialize([tf]))
 
 
 # --------------------------------------------------------------------------- scenario
@@ -219,6 +314,20 @@ def topics_from_scenario(path: str | Path) -> list[str]:
 
 
 # --------------------------------------------------------------------------- node
+
+
+_ODOM_TOPIC = re.compile(r"^/(\w+)/odom$")
+
+
+def _d_ac_of(path: str | Path) -> dict[str, float]:
+    """``{robot name: d_ac}`` of a scenario (the front point's offset, eq. (4))."""
+    from formation_control.core.scenario import ScenarioError, load_scenario
+
+    try:
+        sc = load_scenario(path)
+    except (ScenarioError, OSError) as exc:
+        raise RecorderError(f"scenario {path}: {exc}") from None
+    return {r.name: float(r.d_ac) for r in sc.robots}
 
 
 def _msg_class(msgtype: str):  # noqa: ANN202
@@ -298,6 +407,9 @@ class RecorderNode(Node):
         self._drain_timer = None
         self._started = time.monotonic()
 
+        self.tf: TfFromOdometry | None = None
+        if scenario:
+            self.tf = TfFromOdometry(self.bag, _d_ac_of(scenario))
         self.discover = not topics
         for topic in topics:
             if not self._try_subscribe(topic, None):
@@ -377,6 +489,28 @@ class RecorderNode(Node):
                 write(self._now_ns(), raw)
 
             return on_clock
+        m = _ODOM_TOPIC.match(topic)
+        if m is not None and self.tf is not None:
+            tf, robot = self.tf, m.group(1)
+
+            def on_odom(raw: bytes) -> None:
+                now = self._now_ns()
+                write(now, raw)
+                tf.on_odom(robot, raw, now)
+
+            return on_odom
+        if topic == "/formation/schedule" and self.tf is not None:
+
+            def on_schedule(raw: bytes) -> None:
+                now = self._now_ns()
+                write(now, raw)
+                try:
+                    sch = json.loads(_string_data(raw))
+                    self.tf.on_schedule(float(sch["rate"]), int(sch["log_every"]), now)
+                except (ValueError, KeyError, TypeError):
+                    self.get_logger().warning("unparsable /formation/schedule: no /tf written")
+
+            return on_schedule
         if topic == "/formation/phase":
 
             def on_phase(raw: bytes) -> None:

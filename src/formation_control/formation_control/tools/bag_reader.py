@@ -76,6 +76,9 @@ WRENCH = "geometry_msgs/msg/WrenchStamped"
 F64ARRAY = "std_msgs/msg/Float64MultiArray"
 STRING = "std_msgs/msg/String"
 CLOCK = "rosgraph_msgs/msg/Clock"
+MARKERS = "visualization_msgs/msg/MarkerArray"
+PATH = "nav_msgs/msg/Path"
+TF = "tf2_msgs/msg/TFMessage"
 
 #: (regex, message type, history depth, transient_local) per the design table.
 CONTRACT: tuple[tuple[re.Pattern[str], str, int, bool], ...] = (
@@ -87,6 +90,10 @@ CONTRACT: tuple[tuple[re.Pattern[str], str, int, bool], ...] = (
     (re.compile(r"^/formation/schedule$"), STRING, 1, True),
     (re.compile(r"^/formation/phase$"), STRING, 1, True),
     (re.compile(r"^/clock$"), CLOCK, 10, False),
+    (re.compile(r"^/formation/markers$"), MARKERS, 10, False),
+    (re.compile(r"^/robot_\w+/path$"), PATH, 10, False),
+    (re.compile(r"^/tf$"), TF, 100, False),
+    (re.compile(r"^/tf_static$"), TF, 1, True),
 )
 
 # rmw's "infinite" duration as rosbag2 (Jazzy) writes it in metadata.yaml.
@@ -140,9 +147,19 @@ def _run_topics(robot_names: Iterable[str], n_edges: int) -> list[str]:
     return topics
 
 
+def view_topics(robot_names: Iterable[str]) -> list[str]:
+    """The 3D view of ``formation_visualizer``: the markers and a path per robot."""
+    return ["/formation/markers"] + [f"/{name}/path" for name in robot_names]
+
+
 def scenario_topics(robot_names: Iterable[str], n_edges: int) -> list[str]:
-    """Every topic a run of this scenario publishes (what the recorder records)."""
-    return _run_topics(robot_names, n_edges) + ["/formation/schedule", "/clock"]
+    """Every topic a run of this scenario publishes (what the recorder records).
+
+    ``/tf`` and ``/tf_static`` are not among them: the recorder writes those
+    itself, from the odometry (there is no tf2 for the live graph).
+    """
+    names = list(robot_names)
+    return _run_topics(names, n_edges) + ["/formation/schedule", "/clock"] + view_topics(names)
 
 
 def required_topics(robot_names: Iterable[str], n_edges: int) -> list[str]:

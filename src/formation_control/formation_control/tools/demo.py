@@ -183,18 +183,8 @@ def executable(name: str) -> list[str]:
             pass
     except ImportError:
         pass
-    module = {
-        "formation_robot": "robot",
-        "formation_exosystem": "exosystem",
-        "formation_supervisor": "supervisor",
-        "formation_recorder": "recorder",
-        "formation_visualizer": "visualizer",
-    }[name]
-    return [
-        sys.executable,
-        "-c",
-        f"import sys; from formation_control.nodes.{module} import main; sys.exit(main())",
-    ]
+    module = name.removeprefix("formation_")
+    return [sys.executable, "-m", "formation_control.nodes.entry", module]
 
 
 @dataclass
@@ -596,8 +586,16 @@ def run(args, scenario) -> int:
         if sigs.received:
             progress.newline()
             name = signal.Signals(sigs.received).name
-            _say(f"[demo] {name}: stopping {len(group.alive())} processes", sys.stderr)
+            alive = group.alive()
+            _say(f"[demo] {name}: stopping {len(alive)} processes", sys.stderr)
             group.stop()
+            for c in alive:
+                if c.returncode != 0:
+                    _say(
+                        f"[demo] {c.name} (pid {c.pid}) exited with code {c.returncode} "
+                        "while stopping",
+                        sys.stderr,
+                    )
             return 128 + sigs.received
         progress.update(
             listener.t if listener else args.duration,
