@@ -1,0 +1,339 @@
+"""The graph operated with the real ROS 2 tools: ``ros2 launch``, ``ros2 run``, ``ros2 param``.
+
+These drive the launch file and the executables as a ROS user would.  The tools come
+from ``../shared/ros2-cli-wheels`` (installed by ``scripts/setup.sh``); without them
+(a user's clone) the tests skip, saying so.  Each test has its own ROS_DOMAIN_ID
+(201..230) and localhost-only discovery.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import itertools
+import os
+import random
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIO = REPO / "config" / "paper_scenario.yaml"
+PARAMS_FILE = REPO / "config" / "formation_params.yaml"
+CLI_WHEELS = REPO.parent / "shared" / "ros2-cli-wheels"
+EXECUTABLES = (
+    "formation_robot",
+    "formation_exosystem",
+    "formation_supervisor",
+    "formation_recorder",
+    "formation_visualizer",
+)
+BAD = re.compile(r"FATAL|Traceback|process has died|exited with code")
+_counter = itertools.count()
+
+
+def _tools_missing() -> str | None:
+    have = shutil.which("ros2") is not None and importlib.util.find_spec("launch_ros") is not None
+    if have:
+        return None
+    if CLI_WHEELS.is_dir():
+        return None  # present but not installed: the tests fail below (setup.sh should)
+    return (
+        f"the ros2 CLI and launch_ros are not installed and {CLI_WHEELS} is absent "
+        "(scripts/setup.sh installs them from there)"
+    )
+
+
+pytestmark = pytest.mark.skipif(_tools_missing() is not None, reason=str(_tools_missing()))
+
+
+def _env(**extra) -> dict:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(201 + (os.getpid() * 11 + next(_counter)) % 30)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["PYTHONUNBUFFERED"] = "1"
+    env["RCUTILS_LOGGING_BUFFERED_STREAM"] = "0"
+    env.update(extra)
+    return env
+
+
+def _ros2(*args, env, timeout=60, cwd=REPO) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        ["ros2", *map(str, args)],
+        env=env,
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def _start(cmd, env, log: Path, cwd=REPO) -> subprocess.Popen:
+    """A process in its own process group (SIGINT to the group = Ctrl-C in its terminal)."""
+    fh = open(log, "wb")  # noqa: SIM115 - closed by the OS at exit; small test files
+    return subprocess.Popen(
+        [str(c) for c in cmd],
+        stdin=subprocess.DEVNULL,
+        stdout=fh,
+        stderr=subprocess.STDOUT,
+        env=env,
+        cwd=cwd,
+        process_group=0,
+    )
+
+
+def _wait_for(path: Path, pattern: str, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if re.search(pattern, path.read_text(errors="replace")):
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def _launch(*args) -> list[str]:
+    return ["ros2", "launch", "formation_control", "formation.launch.py", *map(str, args)]
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    proc.wait()
+
+
+# --------------------------------------------------------------------------- launch
+def test_launch_records_a_bag_that_formation_analyze_reads(tmp_path):
+    from rosbags.rosbag2 import Reader
+
+    bag = tmp_path / "bag"
+    proc = subprocess.run(
+        _launch("record:=true", "duration:=3", f"bag:={bag}"),
+        env=_env(),
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-3000:]
+    assert not BAD.search(out), out[-3000:]
+    assert "K=3000 at 1000 Hz (lockstep)" in out  # duration and the scenario's rate
+    with Reader(bag) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        assert reader.ros_distro == "jazzy"
+    for topic in ("/tf", "/tf_static", "/formation/markers", "/robot_1/path", "/robot_4/path"):
+        assert counts.get(topic, 0) > 0, (topic, counts)
+    assert counts["/robot_1/odom"] == 3001
+    assert counts["/tf"] == 4 * 301  # every robot at every log step (100 Hz)
+    analyzed = subprocess.run(
+        ["formation_analyze", str(bag), "--out", str(tmp_path / "analysis")],
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert analyzed.returncode == 0, analyzed.stderr
+    for name in ("timeseries.csv", "metrics.json", "figure2.png", "paths.png"):
+        assert (tmp_path / "analysis" / name).is_file(), name
+
+
+def test_launch_exits_nonzero_naming_a_killed_robot(tmp_path):
+    log = tmp_path / "launch.log"
+    proc = _start(_launch("duration:=60"), _env(), log, cwd=tmp_path)
+    try:
+        assert _wait_for(log, r"graph complete", 120), log.read_text()[-3000:]
+        pid = int(
+            re.search(r"\[robot_2-\d+\]: process started with pid \[(\d+)\]", log.read_text())[1]
+        )
+        os.kill(pid, signal.SIGKILL)
+        killed = time.monotonic()
+        rc = proc.wait(timeout=30)
+        took = time.monotonic() - killed
+    finally:
+        if proc.poll() is None:
+            _kill_group(proc)
+    text = log.read_text()
+    assert rc != 0, text[-2000:]
+    assert took < 10.0, took
+    assert re.search(rf"process robot_2 \(pid {pid}\) died: killed by SIGKILL", text), text[-2000:]
+
+
+def test_launch_rejects_an_unknown_argument(tmp_path):
+    proc = subprocess.run(
+        _launch("duration_s:=3"), env=_env(), cwd=tmp_path, capture_output=True, text=True,
+        timeout=60,
+    )  # fmt: skip
+    assert proc.returncode != 0
+    assert "unknown launch argument(s) duration_s" in proc.stdout + proc.stderr
+
+
+def test_launch_arguments_have_descriptions():
+    proc = _ros2("launch", "formation_control", "formation.launch.py", "-s", env=_env())
+    assert proc.returncode == 0, proc.stderr
+    for name in ("scenario", "mode", "rate", "duration", "record", "bag"):
+        assert re.search(rf"'{name}':\n\s+\S", proc.stdout), (name, proc.stdout)
+
+
+# --------------------------------------------------------------------------- parameters
+@pytest.mark.parametrize("exe", EXECUTABLES)
+def test_every_executable_answers_help_with_its_parameters(exe):
+    proc = _ros2("run", "formation_control", exe, "--help", env=_env(), timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith(f"usage: ros2 run formation_control {exe}")
+    names = {"formation_recorder": ("output", "topics")}.get(exe, ("scenario", "mode", "rate"))
+    for name in names:
+        assert re.search(rf"^  {name} +\S", proc.stdout, re.M), (name, proc.stdout)
+
+
+def test_wrong_parameter_type_is_one_line_and_exit_2():
+    proc = _ros2(
+        "run", "formation_control", "formation_robot", "--ros-args", "-r", "__ns:=/robot_1",
+        "-p", f"scenario:={SCENARIO}", "-p", "rate:=1000", env=_env(),
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert lines == [
+        "formation_robot: error: parameter 'rate' must be a double (write 1000.0), not '1000'"
+    ], proc.stderr
+
+
+def _param(node: str, name: str, env: dict, timeout: float = 30.0) -> str:
+    """``ros2 param get`` once the node is discovered."""
+    deadline = time.monotonic() + timeout
+    while True:
+        got = _ros2("param", "get", "--no-daemon", node, name, env=env)
+        if got.returncode == 0 or time.monotonic() > deadline:
+            return got.stdout + got.stderr
+        time.sleep(0.5)
+
+
+def test_node_keyed_params_file_read_only_parameters_and_waiting_log(tmp_path):
+    env = _env()
+    log = tmp_path / "robot_1.log"
+    robot = _start(
+        ["ros2", "run", "formation_control", "formation_robot", "--ros-args",
+         "-r", "__ns:=/robot_1", "--params-file", PARAMS_FILE],
+        env, log,
+    )  # fmt: skip
+    try:
+        # the node-keyed entries reach /robot_1/plant and /robot_1/controller
+        assert "Double value is: 0.04" in _param("/robot_1/plant", "stale_age", env)
+        assert "Double value is: 0.04" in _param("/robot_1/controller", "stale_age", env)
+        refused = _ros2("param", "set", "--no-daemon", "/robot_1/plant", "rate", "500.0", env=env)
+        assert "read-only" in refused.stdout + refused.stderr, refused.stdout + refused.stderr
+        assert "Double value is: 0.0" in _param("/robot_1/plant", "rate", env)
+        # alone, it says what it waits for, every few seconds
+        assert _wait_for(log, r"(?s)robot_1\.plant\]: waiting for .*robot_1\.plant\]: waiting", 20)
+        text = log.read_text()
+        assert "the supervisor's schedule on /formation/schedule" in text
+        assert "a publisher on /robot_3/odom (robot_3's plant)" in text
+        assert "a publisher on /formation/edge_1 (robot_2's plant)" in text
+        os.killpg(robot.pid, signal.SIGINT)
+        assert robot.wait(timeout=5) == 0
+    finally:
+        if robot.poll() is None:
+            _kill_group(robot)
+    assert not BAD.search(log.read_text()), log.read_text()[-2000:]
+
+
+# --------------------------------------------------------------------------- stops
+def _ros2_run_graph(tmp_path: Path, env: dict, trial: int) -> list[tuple[str, subprocess.Popen]]:
+    from formation_control.contract.processes import ros_arguments, run_processes
+    from formation_control.core.scenario import load_scenario
+
+    sc = load_scenario(SCENARIO)
+    procs = run_processes(SCENARIO, [r.name for r in sc.robots], duration=1.0)
+    return [
+        (
+            p.name,
+            _start(
+                ["ros2", "run", "formation_control", p.executable, *ros_arguments(p)],
+                env,
+                tmp_path / f"{trial}-{p.name}.log",
+            ),
+        )
+        for p in procs
+    ]
+
+
+def _stop_and_check(group: list[tuple[str, subprocess.Popen]], logs: list[Path]) -> list[str]:
+    """SIGINT every process group; each must exit 0 within 2 s.  Returns the failures."""
+    failures = []
+    for _name, p in group:
+        try:
+            os.killpg(p.pid, signal.SIGINT)
+        except ProcessLookupError:
+            pass
+    sent = time.monotonic()
+    for name, p in group:
+        try:
+            rc = p.wait(timeout=max(0.0, 2.0 - (time.monotonic() - sent)) + 0.05)
+        except subprocess.TimeoutExpired:
+            failures.append(f"{name}: still running 2 s after SIGINT")
+            _kill_group(p)
+            continue
+        if rc != 0:
+            failures.append(f"{name}: exit {rc}")
+    for path in logs:
+        for line in path.read_text(errors="replace").splitlines():
+            if BAD.search(line):
+                failures.append(f"{path.name}: {line}")
+    return failures
+
+
+def test_sigint_at_random_moments_stops_everything_cleanly(tmp_path):
+    """24 stops: 8 each of formation_demo, a ros2 run graph and ros2 launch, each at a
+    random moment (fixed seed) between start-up and the end of a 1 s run."""
+    rng = random.Random(20261215)
+    kinds = ["demo", "run", "launch"] * 8
+    failures: dict[int, list[str]] = {}
+    stopped = 0
+    for trial, kind in enumerate(kinds):
+        env = _env()
+        delay = rng.uniform(0.0, 9.0)
+        if kind == "run":
+            group = _ros2_run_graph(tmp_path, env, trial)
+            logs = [tmp_path / f"{trial}-{name}.log" for name, _ in group]
+        elif kind == "demo":
+            out = tmp_path / f"{trial}-demo"
+            log = tmp_path / f"{trial}-demo.log"
+            demo = [sys.executable, "-m", "formation_control.tools.demo"]
+            exe = shutil.which("formation_demo")
+            cmd = [exe] if exe else demo
+            group = [("demo", _start([*cmd, "--duration", "1", "--out", out], env, log))]
+            logs = [log]
+        else:
+            log = tmp_path / f"{trial}-launch.log"
+            bag = tmp_path / f"{trial}-bag"
+            group = [
+                ("launch", _start(_launch("duration:=1", "record:=true", f"bag:={bag}"), env, log))
+            ]
+            logs = [log]
+        time.sleep(delay)
+        if all(p.poll() is not None for _, p in group):
+            # finished before the signal: not a stop, but it must have ended cleanly
+            bad = [n for n, p in group if p.returncode != 0]
+            assert not bad, (trial, kind, bad)
+            continue
+        stopped += 1
+        got = _stop_and_check(group, logs)
+        if kind == "demo":
+            # the demo reports 130 on SIGINT; its children must all have stopped cleanly
+            got = [f for f in got if f != "demo: exit 130"]
+            got += [
+                f"{p.name}: {ln}"
+                for p in sorted((out / "logs").glob("*.err")) if out.is_dir()
+                for ln in p.read_text(errors="replace").splitlines() if BAD.search(ln)
+            ]  # fmt: skip
+        if got:
+            failures[trial] = [f"{kind} after {delay:.1f} s"] + got
+    print(f"\n{stopped} SIGINT stops ({len(kinds)} trials): {len(failures)} with failures")
+    assert not failures, failures
+    assert stopped >= 20, stopped
