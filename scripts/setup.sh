@@ -68,10 +68,10 @@ build_hash="$(
         cat "$req_stamp"
         find src config \( -name __pycache__ -o -name '*.egg-info' \) -prune -o \
             \( -name setup.py -o -name setup.cfg -o -name package.xml -o -path '*/resource/*' \
-               -o -path '*/launch/*' -o -path 'config/*' -o -type d \) -print | LC_ALL=C sort
+               -o -path '*/launch/*' -o -path '*/bin/*' -o -path 'config/*' -o -type d \) -print | LC_ALL=C sort
         find src config -path '*/__pycache__' -prune -o \
             \( -name setup.py -o -name setup.cfg -o -name package.xml \
-               -o -path '*/launch/*' -o -path 'config/*' \) -type f -print0 \
+               -o -path '*/launch/*' -o -path '*/bin/*' -o -path 'config/*' \) -type f -print0 \
             | LC_ALL=C sort -z | xargs -0 -r sha256sum
     } | sha256sum | cut -d' ' -f1
 )"

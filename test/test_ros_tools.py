@@ -335,5 +335,7 @@ def test_sigint_at_random_moments_stops_everything_cleanly(tmp_path):
         if got:
             failures[trial] = [f"{kind} after {delay:.1f} s"] + got
     print(f"\n{stopped} SIGINT stops ({len(kinds)} trials): {len(failures)} with failures")
+    for trial, lines in failures.items():
+        print(f"trial {trial}: " + "\n    ".join(lines))
     assert not failures, failures
     assert stopped >= 20, stopped

@@ -15,6 +15,8 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/launch", sorted(glob("launch/*.launch.py"))),
+        # the node executables: small scripts that set the stop-signal handlers first
+        ("lib/" + package_name, sorted(glob("bin/formation_*"))),
         # config/ is a symlink to the repository's top-level config/ directory.
         ("share/" + package_name + "/config", sorted(glob("config/*.yaml"))),
     ],
@@ -30,11 +32,6 @@ setup(
             "formation_sim = formation_control.tools.sim:main",
             "formation_analyze = formation_control.tools.analyze:main",
             "formation_demo = formation_control.tools.demo:main",
-            "formation_robot = formation_control.nodes.entry:robot",
-            "formation_exosystem = formation_control.nodes.entry:exosystem",
-            "formation_supervisor = formation_control.nodes.entry:supervisor",
-            "formation_recorder = formation_control.nodes.entry:recorder",
-            "formation_visualizer = formation_control.nodes.entry:visualizer",
         ],
     },
 )
