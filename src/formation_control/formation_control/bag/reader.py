@@ -43,7 +43,16 @@ from pathlib import Path
 import numpy as np
 
 from formation_control.contract.timing import stamp_seconds
-from formation_control.contract.topics import F64ARRAY, ODOM, STRING, WRENCH
+from formation_control.contract.topics import (
+    F64ARRAY,
+    ODOM,
+    STRING,
+    TOPIC_PHASE,
+    TOPIC_SCHEDULE,
+    WRENCH,
+    topic_edge,
+    topic_odom,
+)
 
 from .cdr import cdr_step
 from .topics import required_topics
@@ -93,7 +102,7 @@ def _one_line(exc: BaseException) -> str:
 
 def _lockstep_log_grid(reader, topics: dict, deser) -> tuple[float, int] | None:
     """``(rate, log_every)`` of a lockstep bag from its schedule, else ``None``."""
-    conn = topics.get("/formation/schedule")
+    conn = topics.get(TOPIC_SCHEDULE)
     if conn is None:
         return None
     try:
@@ -187,7 +196,7 @@ def read_run(
 
     run_robots: dict[str, dict[str, np.ndarray]] = {}
     for name in robots:
-        odom = msgs(f"/{name}/odom", ODOM)
+        odom = msgs(topic_odom(name), ODOM)
         t_odom = np.array([_stamp(m.header) for _, m in odom], dtype=np.float64)
         q = np.array(
             [
@@ -232,7 +241,7 @@ def read_run(
 
     edges = []
     for l in range(1, m_edges + 1):
-        em = msgs(f"/formation/edge_{l}", ODOM)
+        em = msgs(topic_edge(l - 1), ODOM)
         edges.append(
             {
                 "t": np.array([_stamp(m.header) for _, m in em], dtype=np.float64),
@@ -247,8 +256,8 @@ def read_run(
             }
         )
 
-    phases = [(ts * 1e-9, m.data) for ts, m in msgs("/formation/phase", STRING)]
-    schedule = [(ts * 1e-9, m.data) for ts, m in msgs("/formation/schedule", STRING)]
+    phases = [(ts * 1e-9, m.data) for ts, m in msgs(TOPIC_PHASE, STRING)]
+    schedule = [(ts * 1e-9, m.data) for ts, m in msgs(TOPIC_SCHEDULE, STRING)]
     return {
         "path": str(path),
         "robots": robots,

@@ -26,6 +26,7 @@ from formation_control.contract.topics import (
     edge_topics,
     robot_topics,
     topic_spec,
+    view_topics,
 )
 
 __all__ = ["contract_topic", "make_qos", "qos_yaml", "required_topics", "scenario_topics"]
@@ -85,5 +86,10 @@ def required_topics(robot_names: Iterable[str], n_edges: int) -> list[str]:
 
 
 def scenario_topics(robot_names: Iterable[str], n_edges: int) -> list[str]:
-    """Every topic a run of this scenario publishes (what the recorder records)."""
-    return required_topics(robot_names, n_edges) + [TOPIC_SCHEDULE, TOPIC_CLOCK]
+    """Every topic a run of this scenario publishes (what the recorder records).
+
+    ``/tf`` and ``/tf_static`` are not among them: the recorder writes those
+    itself, from the odometry (there is no tf2 for the live graph).
+    """
+    names = list(robot_names)
+    return required_topics(names, n_edges) + [TOPIC_SCHEDULE, TOPIC_CLOCK] + view_topics(names)

@@ -11,6 +11,7 @@ start barrier) and before the supervisor declares the graph complete.  No rclpy.
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -24,24 +25,38 @@ __all__ = [
     "F64ARRAY",
     "STRING",
     "CLOCK",
+    "MARKERS",
+    "PATH",
+    "TF",
     "QosSpec",
     "QOS_DATA",
     "QOS_LATCHED",
     "QOS_CLOCK",
+    "QOS_VIEW",
+    "QOS_TF",
+    "QOS_TF_STATIC",
     "TopicSpec",
     "TOPICS",
     "TOPIC_SCHEDULE",
     "TOPIC_PHASE",
     "TOPIC_CLOCK",
+    "TOPIC_MARKERS",
+    "TOPIC_TF",
+    "TOPIC_TF_STATIC",
+    "FRAME_WORLD",
     "PHASES",
     "topic_odom",
     "topic_control",
     "topic_disturbance",
     "topic_estimates",
     "topic_edge",
+    "topic_path",
+    "frame_base",
+    "frame_front",
     "topic_spec",
     "robot_topics",
     "edge_topics",
+    "view_topics",
     "odom_readers",
     "expected_subscribers",
 ]
@@ -54,10 +69,19 @@ WRENCH = "geometry_msgs/msg/WrenchStamped"
 F64ARRAY = "std_msgs/msg/Float64MultiArray"
 STRING = "std_msgs/msg/String"
 CLOCK = "rosgraph_msgs/msg/Clock"
+MARKERS = "visualization_msgs/msg/MarkerArray"
+PATH = "nav_msgs/msg/Path"
+TF = "tf2_msgs/msg/TFMessage"
 
 TOPIC_SCHEDULE = "/formation/schedule"
 TOPIC_PHASE = "/formation/phase"
 TOPIC_CLOCK = "/clock"
+TOPIC_MARKERS = "/formation/markers"
+#: written by the recorder from the odometry (no tf2 on the live graph)
+TOPIC_TF = "/tf"
+TOPIC_TF_STATIC = "/tf_static"
+#: the fixed frame of the odometry, the markers, the paths and /tf
+FRAME_WORLD = "world"
 PHASES = ("nominal", "mismatch", "adaptation", "finished")
 
 
@@ -77,6 +101,10 @@ QOS_DATA = QosSpec(1000)
 #: the schedule and the phase: a late joiner still gets the latest one
 QOS_LATCHED = QosSpec(1, transient_local=True)
 QOS_CLOCK = QosSpec(10)
+#: the 3D view (log rate): a viewer joining late misses frames, not the run
+QOS_VIEW = QosSpec(10)
+QOS_TF = QosSpec(100)
+QOS_TF_STATIC = QosSpec(1, transient_local=True)
 
 
 def topic_odom(name: str) -> str:
@@ -98,6 +126,21 @@ def topic_estimates(name: str) -> str:
 def topic_edge(l: int) -> str:
     """Topic of edge ``l`` (0-based index; topics are 1-based)."""
     return f"/formation/edge_{l + 1}"
+
+
+def topic_path(name: str) -> str:
+    """Robot ``name``'s ``nav_msgs/Path`` (the visualizer's 3D view)."""
+    return f"/{name}/path"
+
+
+def frame_base(name: str) -> str:
+    """Robot ``name``'s body frame (the odometry's ``child_frame_id``)."""
+    return f"{name}/base_link"
+
+
+def frame_front(name: str) -> str:
+    """Robot ``name``'s front point ``r_i`` (eq. (4)), the frame of its edge measurements."""
+    return f"{name}/front"
 
 
 @dataclass(frozen=True)
@@ -162,6 +205,26 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec(
         re.compile(r"^/clock$"), CLOCK, QOS_CLOCK, "supervisor", "everyone (use_sim_time)", False
     ),
+    TopicSpec(
+        re.compile(r"^/formation/markers$"),
+        MARKERS,
+        QOS_VIEW,
+        "visualizer",
+        "RViz, recorder",
+        False,
+    ),
+    TopicSpec(
+        re.compile(r"^/robot_\w+/path$"), PATH, QOS_VIEW, "visualizer", "RViz, recorder", False
+    ),
+    TopicSpec(re.compile(r"^/tf$"), TF, QOS_TF, "recorder (into the bag)", "bag viewers", False),
+    TopicSpec(
+        re.compile(r"^/tf_static$"),
+        TF,
+        QOS_TF_STATIC,
+        "recorder (into the bag)",
+        "bag viewers",
+        False,
+    ),
 )
 
 
@@ -181,6 +244,11 @@ def robot_topics(name: str) -> list[str]:
 def edge_topics(n_edges: int) -> list[str]:
     """``/formation/edge_1`` … ``/formation/edge_M``."""
     return [topic_edge(l) for l in range(int(n_edges))]
+
+
+def view_topics(robot_names: Iterable[str]) -> list[str]:
+    """The visualizer's 3D view: the markers and a path per robot."""
+    return [TOPIC_MARKERS] + [topic_path(name) for name in robot_names]
 
 
 # --------------------------------------------------------------- graph counts

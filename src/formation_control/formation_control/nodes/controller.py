@@ -22,6 +22,7 @@ from std_msgs.msg import Float64MultiArray
 
 from formation_control.contract.timing import step_index
 from formation_control.contract.topics import (
+    frame_base,
     topic_control,
     topic_edge,
     topic_estimates,
@@ -65,7 +66,7 @@ class ControllerNode(RobotNode):
         self.state = RobotKernel.state_of(self.group.initial_controller())
         self.k = 0
         self.stale = 0
-        self.frame = f"{name}/base_link"
+        self.frame = frame_base(name)
         self._u_codec = cv.WrenchCodec(self.frame)
         self.stepping = self.STEPPING[self.mode](self)
 

@@ -28,6 +28,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from formation_control.bag.cdr import cdr_stamp
 from formation_control.contract.timing import stamp_step, step_stamp
+from formation_control.contract.topics import FRAME_WORLD, frame_base, frame_front
 
 __all__ = [
     "step_to_time",
@@ -103,8 +104,8 @@ def odom_to_msg(robot: str, k: int, rate: float, q, nu, out: Odometry | None = N
     """
     m = Odometry() if out is None else out
     _set_stamp(m.header.stamp, k, rate)
-    m.header.frame_id = "world"
-    m.child_frame_id = f"{robot}/base_link"
+    m.header.frame_id = FRAME_WORLD
+    m.child_frame_id = frame_base(robot)
     p = m.pose.pose
     p.position.x = float(q[0])
     p.position.y = float(q[1])
@@ -142,8 +143,8 @@ def edge_to_msg(
     """Edge message ``z_l = r_pos - r_neg`` (frame ``neg/front``, child ``pos/front``)."""
     m = Odometry() if out is None else out
     _set_stamp(m.header.stamp, k, rate)
-    m.header.frame_id = f"{neg}/front"
-    m.child_frame_id = f"{pos}/front"
+    m.header.frame_id = frame_front(neg)
+    m.child_frame_id = frame_front(pos)
     m.pose.pose.position.x = float(z[0])
     m.pose.pose.position.y = float(z[1])
     m.twist.twist.linear.x = float(zdot[0])

@@ -23,6 +23,9 @@ from nav_msgs.msg import Odometry
 
 from formation_control.contract.timing import step_index
 from formation_control.contract.topics import (
+    FRAME_WORLD,
+    frame_base,
+    frame_front,
     topic_control,
     topic_disturbance,
     topic_edge,
@@ -64,9 +67,9 @@ class PlantNode(RobotNode):
         for l, p in self.pub_edge.items():
             self.barrier(p, self.expected[topic_edge(l)])
         # per-step topics travel as serialized CDR (conversions.py, "CDR fast path")
-        self._odom_codec = cv.OdomCodec("world", f"{name}/base_link")
+        self._odom_codec = cv.OdomCodec(FRAME_WORLD, frame_base(name))
         self._edge_codec = {
-            l: cv.OdomCodec(f"{self.names[j]}/front", f"{name}/front") for l, j in self.owned
+            l: cv.OdomCodec(frame_front(self.names[j]), frame_front(name)) for l, j in self.owned
         }
         if not self.intra_process:
             self.create_subscription(

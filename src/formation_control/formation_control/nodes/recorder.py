@@ -53,14 +53,42 @@ from rosbags.interfaces import Qos
 
 from formation_control.bag.cdr import cdr_stamp, cdr_string
 from formation_control.bag.topics import contract_topic, make_qos
-from formation_control.bag.writer import BagRecorder, RecorderError, topics_from_scenario
-from formation_control.contract.topics import TOPIC_CLOCK, TOPIC_PHASE
+from formation_control.bag.writer import (
+    BagRecorder,
+    RecorderError,
+    TfFromOdometry,
+    topics_from_scenario,
+)
+from formation_control.contract.schedule import Schedule
+from formation_control.contract.topics import TOPIC_CLOCK, TOPIC_PHASE, TOPIC_SCHEDULE, topic_odom
 
-from .common import make_executor, settle_heap, use_fastdds_profile
+from .base import ConfigError, declare
+from .common import make_executor, print_help, settle_heap, use_fastdds_profile, wants_help
+from .conversions import odom_from_cdr
 
 __all__ = ["RecorderNode", "main"]
 
 EXCLUDED = ("/rosout", "/parameter_events")
+
+
+REC_PARAMS = {
+    "output": ("", "bag directory to create (must not exist); required"),
+    "scenario": ("", "scenario YAML; derives the topic list"),
+    "stop_on_finished": (True, "stop when /formation/phase says 'finished'"),
+    "drain_time": (0.5, "wall seconds to keep recording after 'finished'"),
+    "executor": ("events", "executor: events (rclpy EventsExecutor) or single"),
+}
+
+
+def _d_ac_of(path: str) -> dict[str, float]:
+    """``{robot name: d_ac}`` of a scenario (the front point's offset, eq. (4))."""
+    from formation_control.core.scenario import ScenarioError, load_scenario
+
+    try:
+        sc = load_scenario(path)
+    except (ScenarioError, OSError) as exc:
+        raise RecorderError(f"scenario {path}: {exc}") from None
+    return {r.name: float(r.d_ac) for r in sc.robots}
 
 
 def _msg_class(msgtype: str):
@@ -92,42 +120,15 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("formation_recorder", **kwargs)
-        ro = {"read_only": True}
-        self.declare_parameter(
-            "output",
-            "",
-            ParameterDescriptor(description="bag directory to create (must not exist)", **ro),
-        )
+        try:
+            declare(self, REC_PARAMS, common=False)
+        except ConfigError as exc:
+            raise RecorderError(str(exc)) from None
         self.declare_parameter(
             "topics",
             Parameter.Type.STRING_ARRAY,
             ParameterDescriptor(
-                description="topics to record; empty = from scenario or discover", **ro
-            ),
-        )
-        self.declare_parameter(
-            "scenario",
-            "",
-            ParameterDescriptor(description="scenario YAML; derives the topic list", **ro),
-        )
-        self.declare_parameter(
-            "stop_on_finished",
-            True,
-            ParameterDescriptor(description="stop when /formation/phase says 'finished'", **ro),
-        )
-        self.declare_parameter(
-            "drain_time",
-            0.5,
-            ParameterDescriptor(
-                description="wall seconds to keep recording after 'finished'", **ro
-            ),
-        )
-
-        self.declare_parameter(
-            "executor",
-            "events",
-            ParameterDescriptor(
-                description="executor: events (rclpy EventsExecutor) or single", **ro
+                description="topics to record; empty = from scenario or discover", read_only=True
             ),
         )
 
@@ -167,6 +168,12 @@ class RecorderNode(Node):
         self._drain_timer = None
         self._started = time.monotonic()
 
+        self.tf: TfFromOdometry | None = None
+        self._odom_robot: dict[str, str] = {}  # odom topic -> robot, for /tf
+        if scenario:
+            d_ac = _d_ac_of(scenario)
+            self.tf = TfFromOdometry(self.bag, d_ac)
+            self._odom_robot = {topic_odom(name): name for name in d_ac}
         self.discover = not topics
         for topic in topics:
             if not self._try_subscribe(topic, None):
@@ -246,6 +253,32 @@ class RecorderNode(Node):
                 write(self._now_ns(), raw)
 
             return on_clock
+        robot = self._odom_robot.get(topic)
+        if robot is not None and self.tf is not None:
+            tf = self.tf
+
+            def on_odom(raw: bytes) -> None:
+                now = self._now_ns()
+                write(now, raw)
+                stamp = tf.log_stamp(raw)
+                if stamp is not None:
+                    got = odom_from_cdr(raw, tf.rate)
+                    if got is not None:
+                        tf.write_pose(robot, stamp, got.q, now)
+
+            return on_odom
+        if topic == TOPIC_SCHEDULE and self.tf is not None:
+
+            def on_schedule(raw: bytes) -> None:
+                now = self._now_ns()
+                write(now, raw)
+                sch = Schedule.from_json(cdr_string(raw))
+                if sch is None:
+                    self.get_logger().warning(f"unparsable {TOPIC_SCHEDULE}: no /tf written")
+                else:
+                    self.tf.on_schedule(sch.rate, sch.log_every, now)
+
+            return on_schedule
         if topic == TOPIC_PHASE:
 
             def on_phase(raw: bytes) -> None:
@@ -308,6 +341,10 @@ def main(args: list[str] | None = None) -> int:
     """Entry point of ``formation_recorder``; returns (and exits with) the status."""
     from rclpy.signals import SignalHandlerOptions
 
+    if wants_help(args):
+        summary = __doc__.split("\n\n")[0]
+        topics = {"topics": ([], "topics to record; empty = from scenario or discover")}
+        return print_help("formation_recorder", summary, {**REC_PARAMS, **topics})
     use_fastdds_profile()
     # Our own SIGINT/SIGTERM handlers: they only resolve the 'done' future, so spin
     # returns normally and the bag is closed in the finally below.

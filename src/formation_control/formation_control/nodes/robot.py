@@ -46,10 +46,10 @@ from __future__ import annotations
 
 import sys
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
-from .common import ConfigError, run_nodes
+from .base import PARAMS, declare
+from .common import ConfigError, print_help, run_nodes, wants_help
 from .controller import ControllerNode
 from .plant import PlantNode
 from .robot_base import ROBOT_PARAMS, IntraProcess, RobotNode
@@ -58,21 +58,31 @@ __all__ = ["PlantNode", "ControllerNode", "IntraProcess", "main", "build_robot",
 
 
 def robot_id() -> str:
-    """The robot this process runs: parameter ``robot_id``, else the namespace's name.
+    """The robot this process runs: the namespace's name, else parameter ``robot_id``.
 
     The namespace of ``/<robot_id>/plant`` has to be known before the node exists,
-    so a short-lived node without parameter services reads it (global
-    ``-p robot_id:=…`` or the process's ``__ns`` remapping).
+    so a short-lived node without parameter services reads it the way rcl parses
+    the command line (the process's ``__ns`` remapping, what a launch file's
+    ``namespace=`` gives; a global ``-p robot_id:=…`` or a ``/**:`` entry of a
+    ``--params-file``).  With both, they must agree.  Node-keyed entries
+    (``/robot_1/plant:``) then reach the robot's nodes as usual.
     """
     probe = Node("_formation_robot_id", start_parameter_services=False)
     try:
-        default, desc = ROBOT_PARAMS["robot_id"]
-        probe.declare_parameter("robot_id", default, ParameterDescriptor(description=desc))
-        name = probe.get_parameter("robot_id").value or probe.get_namespace().strip("/")
+        given = declare(probe, {"robot_id": ROBOT_PARAMS["robot_id"]}, common=False)["robot_id"]
+        namespace = probe.get_namespace().strip("/")
     finally:
         probe.destroy_node()
+    from_ns = namespace.rsplit("/", 1)[-1]
+    if given and from_ns and given != from_ns:
+        raise ConfigError(
+            f"parameter robot_id {given!r} does not match the namespace {'/' + namespace!r}"
+        )
+    name = from_ns or given
     if not name:
-        raise ConfigError("parameter 'robot_id' is required (e.g. robot_1)")
+        raise ConfigError(
+            "which robot? give its namespace (--ros-args -r __ns:=/robot_1) or -p robot_id:=robot_1"
+        )
     return name
 
 
@@ -91,6 +101,9 @@ def build_robot(robot_id: str, scenario=None, **kwargs) -> list[RobotNode]:
 
 def main(args=None) -> int:
     from rclpy.task import Future
+
+    if wants_help(args):
+        return print_help("formation_robot", __doc__.split("\n\n")[0], {**PARAMS, **ROBOT_PARAMS})
 
     def build():
         nodes = build_robot(robot_id())

@@ -10,7 +10,14 @@ plant and its controller in-process.
 
 from __future__ import annotations
 
-from formation_control.contract.topics import QOS_DATA, expected_subscribers
+from formation_control.contract.topics import (
+    QOS_DATA,
+    expected_subscribers,
+    topic_control,
+    topic_disturbance,
+    topic_edge,
+    topic_odom,
+)
 from formation_control.core.group import RobotGroup
 from formation_control.core.kernel import RobotKernel
 from formation_control.core.scenario import Scenario, ScenarioError
@@ -39,6 +46,12 @@ class RobotNode(FormationNode):
             name, namespace=f"/{robot_id}", scenario=scenario, extra_params=ROBOT_PARAMS, **kwargs
         )
         self.robot_id = robot_id
+        given = self.params["robot_id"]
+        if given and given != robot_id:
+            raise ConfigError(
+                f"parameter robot_id {given!r} of {self.get_fully_qualified_name()} does not "
+                f"match the robot {robot_id!r} (its namespace)"
+            )
         try:
             self.i = self.sc.robot_index(robot_id)
         except ScenarioError as exc:
@@ -53,6 +66,20 @@ class RobotNode(FormationNode):
         self.link: IntraProcess | None = None  # set by build_robot when intra_process
         self.graph = self.sc.graph
         self.log: dict[str, list] = {}
+
+    def topic_source(self, topic: str) -> str:
+        """Who publishes ``topic`` (the waiting log)."""
+        for l in range(self.graph.n_edges):
+            if topic == topic_edge(l):
+                return f"{self.sc.robots[int(self.graph.positive[l])].name}'s plant"
+        for r in self.sc.robots:
+            if topic == topic_odom(r.name):
+                return f"{r.name}'s plant"
+            if topic == topic_control(r.name):
+                return f"{r.name}'s controller"
+            if topic == topic_disturbance(r.name):
+                return "formation_exosystem"
+        return ""
 
     def record(self, **kv) -> None:
         """Append one logged sample (``self.log[key]`` lists; tests and benches read them)."""

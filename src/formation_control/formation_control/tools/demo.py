@@ -35,6 +35,8 @@ import sys
 import time
 from pathlib import Path
 
+from formation_control.contract.processes import ros_arguments, run_processes
+
 from .demo_args import DemoError, default_scenario, parse_args, validate
 from .process_group import GRACE, Child, ProcessGroup, executable
 from .progress import Listener, RunProgress
@@ -54,20 +56,6 @@ POLL = 0.05  # s, main loop period
 STALL_TIMEOUT = 60.0  # s without sim-time progress (after the first /clock) = stalled
 START_TIMEOUT = 120.0  # s until the first /clock message
 RECORDER_TIMEOUT = 30.0  # s the recorder may keep running after the supervisor exited
-
-
-# ------------------------------------------------------------------ children
-def _ros_args(params: dict) -> list[str]:
-    out = ["--ros-args"]
-    for key, value in params.items():
-        if isinstance(value, bool):
-            text = "true" if value else "false"
-        elif isinstance(value, float):
-            text = repr(float(value))  # always with a '.', so ROS types it as a double
-        else:
-            text = str(value)
-        out += ["-p", f"{key}:={text}"]
-    return out
 
 
 # ------------------------------------------------------------------ run
@@ -90,53 +78,16 @@ class _Signals:
 
 
 def _children(args, scenario) -> list[Child]:
-    record = not args.no_record
-    sc = str(args.scenario)
-    common = {"scenario": sc, "mode": args.mode, "rate": float(args.rate)}
-    # lockstep: simulated time from /clock; real time: the nodes' timers run on the
-    # wall clock (the supervisor still publishes /clock, at the log rate)
-    sim_time = args.mode == "lockstep"
-    kids: list[Child] = []
-    if record:
-        kids.append(
-            Child(
-                "recorder",
-                executable("formation_recorder")
-                + _ros_args(
-                    {"output": str(args.out / "bag"), "scenario": sc, "use_sim_time": True}
-                ),
-            )
-        )
-    kids.append(
-        Child(
-            "exosystem",
-            executable("formation_exosystem")
-            + _ros_args({**common, "expect_recorder": record, "use_sim_time": sim_time}),
-        )
+    """The run's processes (:func:`~formation_control.contract.processes.run_processes`)."""
+    procs = run_processes(
+        args.scenario,
+        [r.name for r in scenario.robots],
+        mode=args.mode,
+        rate=float(args.rate),
+        duration=float(args.duration),
+        bag=None if args.no_record else args.out / "bag",
     )
-    for r in scenario.robots:
-        kids.append(
-            Child(
-                r.name,
-                executable("formation_robot")
-                + _ros_args(
-                    {
-                        **common,
-                        "robot_id": r.name,
-                        "expect_recorder": record,
-                        "use_sim_time": sim_time,
-                    }
-                ),
-            )
-        )
-    kids.append(
-        Child(
-            "supervisor",
-            executable("formation_supervisor")
-            + _ros_args({**common, "expect_recorder": record, "duration": float(args.duration)}),
-        )
-    )
-    return kids
+    return [Child(p.name, executable(p.executable) + ros_arguments(p), p.required) for p in procs]
 
 
 def _say(text: str, stream=None) -> None:
@@ -186,7 +137,7 @@ def run(args, scenario) -> int:
                 listener = Listener()
             except Exception as exc:  # progress is optional
                 _say(f"[demo] no progress display: {exc}", sys.stderr)
-        waited_for = {"supervisor"} | ({"recorder"} if not args.no_record else set())
+        waited_for = {c.name for c in group.children if c.required}
         started = time.monotonic()
         last_t, last_change = None, time.monotonic()
         sup_done_at = None
@@ -245,8 +196,16 @@ def run(args, scenario) -> int:
         if sigs.received:
             progress.newline()
             name = signal.Signals(sigs.received).name
-            _say(f"[demo] {name}: stopping {len(group.alive())} processes", sys.stderr)
+            alive = group.alive()
+            _say(f"[demo] {name}: stopping {len(alive)} processes", sys.stderr)
             group.stop()
+            for c in alive:
+                if c.returncode != 0:
+                    _say(
+                        f"[demo] {c.name} (pid {c.pid}) exited with code {c.returncode} "
+                        "while stopping",
+                        sys.stderr,
+                    )
             return 128 + sigs.received
         progress.update(
             listener.t if listener else args.duration,

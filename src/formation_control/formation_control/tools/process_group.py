@@ -26,8 +26,8 @@ GRACE = 1.5  # s between the forwarded SIGINT and SIGKILL
 def executable(name: str) -> list[str]:
     """The command of an installed executable, resolved like ``ros2 run`` does.
 
-    Falls back to ``python -c 'from formation_control.nodes.<m> import main; main()'``
-    when the package is not installed (running from source).
+    Falls back to ``python -m formation_control.nodes.entry <m>`` when the package
+    is not installed (running from source).
     """
     override = os.environ.get("FORMATION_DEMO_LIBEXEC")  # tests: a directory of stand-ins
     if override:
@@ -43,23 +43,15 @@ def executable(name: str) -> list[str]:
             pass
     except ImportError:
         pass
-    module = {
-        "formation_robot": "robot",
-        "formation_exosystem": "exosystem",
-        "formation_supervisor": "supervisor",
-        "formation_recorder": "recorder",
-    }[name]
-    return [
-        sys.executable,
-        "-c",
-        f"import sys; from formation_control.nodes.{module} import main; sys.exit(main())",
-    ]
+    module = name.removeprefix("formation_")
+    return [sys.executable, "-m", "formation_control.nodes.entry", module]
 
 
 @dataclass
 class Child:
     name: str
     cmd: list[str]
+    required: bool = False  # the run is over when every required child has exited
     proc: subprocess.Popen | None = None
     out_path: Path | None = None
     err_path: Path | None = None

@@ -12,6 +12,7 @@ import time
 
 from formation_control.bag.cdr import cdr_stamp
 from formation_control.contract.timing import stamp_seconds
+from formation_control.contract.topics import TOPIC_CLOCK, TOPIC_PHASE
 
 __all__ = ["ProgressBar", "RunProgress", "Listener"]
 
@@ -122,12 +123,12 @@ class Listener:
             reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
-        self.node.create_subscription(String, "/formation/phase", self._on_phase, latched)
+        self.node.create_subscription(String, TOPIC_PHASE, self._on_phase, latched)
         # best effort, keep-last 1: never back-pressures the supervisor's reliable /clock
         clock_qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT
         )
-        self.node.create_subscription(Clock, "/clock", self._on_clock, clock_qos, raw=True)
+        self.node.create_subscription(Clock, TOPIC_CLOCK, self._on_clock, clock_qos, raw=True)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
