@@ -247,8 +247,11 @@ def test_topics_from_scenario(tmp_path):
         "graph:\n  incidence: [[1, 0], [-1, 1], [0, -1]]\n"
     )
     topics = topics_from_scenario(sc)
-    assert len(topics) == 3 * 4 + 2 + 3
+    # per robot 4, 2 edges, phase + schedule + clock, the view: markers + a path per robot
+    assert len(topics) == 3 * 4 + 2 + 3 + 1 + 3
     assert "/robot_3/estimates" in topics and "/formation/edge_2" in topics and "/clock" in topics
+    assert "/formation/markers" in topics and "/robot_2/path" in topics
+    assert "/tf" not in topics  # written by the recorder itself
     assert all(contract_topic(t) is not None for t in topics)
     with pytest.raises(RecorderError, match="cannot read scenario"):
         topics_from_scenario(tmp_path / "missing.yaml")

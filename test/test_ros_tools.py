@@ -16,7 +16,6 @@ import re
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -288,25 +287,65 @@ def _stop_and_check(group: list[tuple[str, subprocess.Popen]], logs: list[Path])
     return failures
 
 
+def _ours_in_group(pgid: int) -> list[int]:
+    """Pids of our executables (``lib/formation_control/formation_*``) in process group
+    ``pgid`` (not the ``ros2`` CLI that started them)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            argv = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[2]) != pgid:
+            continue
+        if any(b"/lib/formation_control/formation_" in a for a in argv[:2]):
+            pids.append(int(d.name))
+    return pids
+
+
+def _wait_until_ours_run(group, expected: int, timeout: float = 60.0) -> None:
+    """Until ``expected`` of our processes run in the groups with their stop handlers set."""
+    from formation_control.tools.process_group import stop_handlers_installed
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if all(p.poll() is not None for _, p in group):
+            return
+        ours = [pid for _, p in group for pid in _ours_in_group(p.pid)]
+        if len(ours) >= expected and all(stop_handlers_installed(pid) for pid in ours):
+            return
+        time.sleep(0.01)
+
+
 def test_sigint_at_random_moments_stops_everything_cleanly(tmp_path):
     """24 stops: 8 each of formation_demo, a ros2 run graph and ros2 launch, each at a
-    random moment (fixed seed) between start-up and the end of a 1 s run."""
+    random moment (fixed seed) between start-up and the end of a 1 s run.
+
+    The moment is drawn once our processes run (each has set its stop handlers, the
+    first thing it does): a Ctrl-C while the ``ros2`` CLI itself is still importing
+    (before it has started our executable) ends in ``ros2``'s own KeyboardInterrupt
+    traceback, which is the CLI's business, not this package's.  formation_demo's
+    own children, started while the signal may already be on its way, are its
+    business (``ProcessGroup.interrupt``)."""
     rng = random.Random(20261215)
     kinds = ["demo", "run", "launch"] * 8
     failures: dict[int, list[str]] = {}
     stopped = 0
     for trial, kind in enumerate(kinds):
         env = _env()
-        delay = rng.uniform(0.0, 9.0)
+        delay = rng.uniform(0.0, 5.0)  # after our processes run: start-up, run, end
         if kind == "run":
             group = _ros2_run_graph(tmp_path, env, trial)
             logs = [tmp_path / f"{trial}-{name}.log" for name, _ in group]
         elif kind == "demo":
             out = tmp_path / f"{trial}-demo"
             log = tmp_path / f"{trial}-demo.log"
-            demo = [sys.executable, "-m", "formation_control.tools.demo"]
-            exe = shutil.which("formation_demo")
-            cmd = [exe] if exe else demo
+            from formation_control.tools.process_group import executable
+
+            cmd = executable("formation_demo")
             group = [("demo", _start([*cmd, "--duration", "1", "--out", out], env, log))]
             logs = [log]
         else:
@@ -316,6 +355,8 @@ def test_sigint_at_random_moments_stops_everything_cleanly(tmp_path):
                 ("launch", _start(_launch("duration:=1", "record:=true", f"bag:={bag}"), env, log))
             ]
             logs = [log]
+        expected = {"run": len(group), "launch": 8, "demo": 1}[kind]
+        _wait_until_ours_run(group, expected)
         time.sleep(delay)
         if all(p.poll() is not None for _, p in group):
             # finished before the signal: not a stop, but it must have ended cleanly

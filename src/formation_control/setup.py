@@ -31,7 +31,6 @@ setup(
         "console_scripts": [
             "formation_sim = formation_control.tools.sim:main",
             "formation_analyze = formation_control.tools.analyze:main",
-            "formation_demo = formation_control.tools.demo:main",
             "formation_bag_repair = formation_control.tools.bag_repair:main",
         ],
     },

@@ -60,8 +60,12 @@ RECORDER_TIMEOUT = 30.0  # s the recorder may keep running after the supervisor 
 
 # ------------------------------------------------------------------ run
 class _Signals:
-    def __init__(self):
+    """SIGINT/SIGTERM: noted, and forwarded at once to the children (``on_stop``), so they
+    stop while the demo is still busy (starting a child, creating its listener)."""
+
+    def __init__(self, on_stop=None):
         self.received: int | None = None
+        self.on_stop = on_stop
         self._old = {}
 
     def install(self) -> None:
@@ -71,6 +75,8 @@ class _Signals:
     def _handler(self, signum, frame) -> None:
         if self.received is None:
             self.received = signum
+            if self.on_stop is not None:
+                self.on_stop()
 
     def restore(self) -> None:
         for sig, old in self._old.items():
@@ -104,7 +110,7 @@ def run(args, scenario) -> int:
     env.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")  # child logs reach the files at once
     args.out.mkdir(parents=True, exist_ok=True)
     group = ProcessGroup(args.out / "logs", batch=args.mode == "lockstep")
-    sigs = _Signals()
+    sigs = _Signals(on_stop=lambda: group.interrupt())
     sigs.install()
     listener = None
     progress = RunProgress(args.duration, quiet=args.quiet)
@@ -196,8 +202,11 @@ def run(args, scenario) -> int:
         if sigs.received:
             progress.newline()
             name = signal.Signals(sigs.received).name
-            alive = group.alive()
+            alive = [c for c in group.children if c.pid in group.interrupted or c.poll() is None]
             _say(f"[demo] {name}: stopping {len(alive)} processes", sys.stderr)
+            if listener is not None:  # while the children stop
+                listener.close()
+                listener = None
             group.stop()
             for c in alive:
                 if c.returncode != 0:

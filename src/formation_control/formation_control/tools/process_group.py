@@ -21,6 +21,26 @@ __all__ = ["GRACE", "Child", "ProcessGroup", "executable"]
 
 PKG = "formation_control"
 GRACE = 1.5  # s between the forwarded SIGINT and SIGKILL
+#: s a child may take to install its stop handlers before it is signalled regardless
+READY_WAIT = 1.0
+
+
+def stop_handlers_installed(pid: int) -> bool:
+    """Whether process ``pid`` catches SIGTERM (Linux ``/proc``; ``True`` where unknown).
+
+    Our executables set their SIGINT and SIGTERM handlers first thing; until then a
+    SIGINT meets the interpreter's own start-up (``site``, ``.pth`` files: 0.1-0.2 s
+    under load) and ends it with a ``KeyboardInterrupt`` traceback.  The interpreter
+    catches SIGINT from the start but SIGTERM only once someone installs a handler.
+    """
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("SigCgt:"):
+                    return bool(int(line.split()[1], 16) >> (signal.SIGTERM - 1) & 1)
+    except (OSError, ValueError):
+        pass
+    return True
 
 
 def executable(name: str) -> list[str]:
@@ -43,8 +63,9 @@ def executable(name: str) -> list[str]:
             pass
     except ImportError:
         pass
-    module = name.removeprefix("formation_")
-    return [sys.executable, "-m", "formation_control.nodes.entry", module]
+    if name == "formation_demo":
+        return [sys.executable, "-m", "formation_control.tools.demo"]
+    return [sys.executable, "-m", "formation_control.nodes.entry", name.removeprefix("formation_")]
 
 
 @dataclass
@@ -113,6 +134,7 @@ class ProcessGroup:
         self.children: list[Child] = []
         self.pgid: int | None = None
         self.batch = batch  # start the children as SCHED_BATCH tasks (lockstep)
+        self.interrupted: set[int] = set()  # pids already sent SIGINT (never twice)
 
     def start(self, child: Child, env: dict) -> None:
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -138,6 +160,28 @@ class ProcessGroup:
     def alive(self) -> list[Child]:
         return [c for c in self.children if c.poll() is None]
 
+    def interrupt(self, children: list[Child] | None = None, force: bool = False) -> bool:
+        """SIGINT, once, to ``children`` (default: all) still running; returns at once.
+
+        Once is enough (each node ends cleanly on its first signal) and a second one
+        would end a child at once, in the middle of its clean shutdown.  A child that
+        has not installed its stop handlers yet (:func:`stop_handlers_installed`) is
+        left for a later call unless ``force``.  Returns whether every child running
+        has been signalled.
+        """
+        done = True
+        for c in children if children is not None else self.children:
+            if c.poll() is None and c.pid not in self.interrupted:
+                if not force and not stop_handlers_installed(c.pid):
+                    done = False
+                    continue
+                self.interrupted.add(c.pid)
+                try:
+                    c.proc.send_signal(signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        return done
+
     def signal_all(self, sig: int) -> None:
         if self.pgid is not None:
             try:
@@ -151,21 +195,17 @@ class ProcessGroup:
                 pass
 
     def stop(self, grace: float = GRACE, children: list[Child] | None = None) -> None:
-        """SIGINT (to ``children`` or all), wait up to ``grace`` s, SIGKILL the rest; reap all."""
+        """SIGINT (to ``children`` or all, unless :meth:`interrupt` sent it already), wait up
+        to ``grace`` s, SIGKILL the rest; reap all."""
         targets = [
             c for c in (children if children is not None else self.children) if c.poll() is None
         ]
-        if children is None:
-            if targets:
-                self.signal_all(signal.SIGINT)
-        else:
-            for c in targets:
-                try:
-                    c.proc.send_signal(signal.SIGINT)
-                except ProcessLookupError:
-                    pass
-        deadline = time.monotonic() + grace
+        start = time.monotonic()
+        signalled = self.interrupt(targets)
+        deadline = start + grace
         while time.monotonic() < deadline and any(c.poll() is None for c in targets):
+            if not signalled:
+                signalled = self.interrupt(targets, force=time.monotonic() > start + READY_WAIT)
             time.sleep(0.02)
         for c in targets:
             if c.poll() is None:
