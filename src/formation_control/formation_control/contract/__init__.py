@@ -2,9 +2,9 @@
 
 :mod:`.topics` (topic names, message types, QoS, publishers and readers,
 ``expected_subscribers``), :mod:`.processes` (the processes of a run),
-:mod:`.schedule` (the announced run
-:class:`~.schedule.Schedule`), :mod:`.timing` (step <-> stamp).  Used by the nodes,
-the bag package, the tools, the launch file and the docs.  Import the
+:mod:`.signals` (how they take a stop signal), :mod:`.schedule` (the announced
+run :class:`~.schedule.Schedule`), :mod:`.timing` (step <-> stamp).  Used by the
+nodes, the bag package, the tools, the launch file and the docs.  Import the
 submodules (nothing is imported here, so a reader of the topic table does not
 load the scenario loader).
 """

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from formation_control.contract.signals import STOP_SIGNALS, ignore_repeats
 from formation_control.contract.topics import MODES, QosSpec
 from formation_control.core.scenario import (
     Scenario,
@@ -192,24 +193,28 @@ class StopSignals:
         import signal
 
         self._future = future
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in STOP_SIGNALS:
             self._old[sig] = signal.signal(sig, self._handler)
 
     def _handler(self, signum, _frame) -> None:
         if self.received is None:
             self.received = signum
+            ignore_repeats()
         if self._future is not None and not self._future.done():
             self._future.set_result("signal")
 
     def restore_exit(self) -> None:
-        """After spinning: a further signal ends the process at once with status 0."""
+        """After spinning: SIGINT stays ignored once one came (repeats are the
+        terminal's and the launch system's copies); SIGTERM ends the process at
+        once with status 0."""
         import signal
 
         def _exit(_signum, _frame):
             raise SystemExit(0)
 
-        for sig in self._old:
-            signal.signal(sig, _exit)
+        signal.signal(signal.SIGTERM, _exit)
+        if self.received is None:
+            signal.signal(signal.SIGINT, _exit)
 
 
 SPIN_SLICE = 0.1  # s: the Python signal handler runs between slices at the latest

@@ -3,24 +3,21 @@
 Importing a node module (rclpy, numpy, scipy) takes about a second; a SIGINT or
 SIGTERM in that time must still end the process with status 0 and no
 traceback.  Until :func:`~formation_control.nodes.common.run_nodes` spins, a
-stop signal raises ``SystemExit(0)`` (no traceback; ``finally`` blocks run);
-while spinning, it only asks the executor to stop (see ``common.StopSignals``).
+stop signal raises ``SystemExit(0)`` (no traceback; ``finally`` blocks run;
+:func:`formation_control.contract.signals.install_early`); while spinning, it
+only asks the executor to stop (see ``common.StopSignals``).
 """
 
 from __future__ import annotations
 
 import importlib
-import signal
 import sys
 
-
-def _early_stop(signum, _frame):
-    raise SystemExit(0)
+from formation_control.contract.signals import install_early
 
 
 def _run(module: str) -> int:
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, _early_stop)
+    install_early()
     return importlib.import_module(f"formation_control.nodes.{module}").main()
 
 

@@ -60,6 +60,7 @@ from formation_control.bag.writer import (
     topics_from_scenario,
 )
 from formation_control.contract.schedule import Schedule
+from formation_control.contract.signals import STOP_SIGNALS, ignore_repeats
 from formation_control.contract.topics import TOPIC_CLOCK, TOPIC_PHASE, TOPIC_SCHEDULE, topic_odom
 
 from .base import ConfigError, declare
@@ -362,13 +363,14 @@ def main(args: list[str] | None = None) -> int:
         executor.add_node(node)
 
         def on_signal(signum, _frame):
+            ignore_repeats()
             node.request_stop(signal.Signals(signum).name)
             wake = getattr(executor, "wake", None)
             if wake is not None:
                 wake()
 
-        signal.signal(signal.SIGINT, on_signal)
-        signal.signal(signal.SIGTERM, on_signal)
+        for sig in STOP_SIGNALS:
+            signal.signal(sig, on_signal)
         # Python runs signal handlers between bytecodes of the main thread; spinning
         # in short slices guarantees that even when no message arrives.
         while rclpy.ok() and not node.done.done():
