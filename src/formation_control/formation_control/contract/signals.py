@@ -1,7 +1,13 @@
 """How every process of a run takes a stop signal (SIGINT/SIGTERM), rclpy-free.
 
 The first stop signal stops the process cleanly (status 0 for the nodes; the
-demo's documented ``128 + signal``).  Further SIGINTs are ignored: a terminal's
+demo's documented ``128 + signal``).  While the process is still importing
+(:func:`install_early`) it has created nothing, so it ends at once
+(``os._exit``): raising ``SystemExit`` there is not safe, because an import
+running in C turns it into an ``ImportError`` traceback (numpy's
+``PyCapsule_Import could not import module "datetime"``).  Once the process
+builds its nodes, its own handler only records the signal and the process
+stops where it is safe to.  Further SIGINTs are ignored: a terminal's
 Ctrl-C reaches the whole process group, and ``ros2 launch`` forwards its own
 SIGINT on top, so a node often gets two.  A Python-level handler cannot take
 the second one during interpreter finalization (Python then resets its handlers
@@ -12,7 +18,9 @@ system's escalation) still ends the process.
 
 from __future__ import annotations
 
+import os
 import signal
+import sys
 from collections.abc import Callable
 
 __all__ = ["STOP_SIGNALS", "ignore_repeats", "install_early"]
@@ -26,8 +34,8 @@ def ignore_repeats() -> None:
 
 
 def install_early(status: Callable[[int], int] = lambda _signum: 0) -> None:
-    """Until the process installs its own: a stop signal ends it with ``status(signum)``
-    (``SystemExit``: no traceback, ``finally`` blocks run), repeats ignored.
+    """Until the process installs its own: a stop signal ends it at once with
+    ``status(signum)`` (nothing to clean up yet; see the module docstring).
 
     The first thing an executable does (``bin/formation_*``): importing rclpy,
     numpy and scipy takes seconds under load.
@@ -35,7 +43,12 @@ def install_early(status: Callable[[int], int] = lambda _signum: 0) -> None:
 
     def _stop(signum, _frame):
         ignore_repeats()
-        raise SystemExit(status(signum))
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(status(signum))
 
     for sig in STOP_SIGNALS:
         signal.signal(sig, _stop)

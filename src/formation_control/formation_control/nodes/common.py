@@ -189,12 +189,20 @@ class StopSignals:
         self._future = None
         self._old: dict = {}
 
-    def install(self, future) -> None:
+    def install(self, future=None) -> None:
+        """Take the stop signals from now on; ``future`` (or a later :meth:`attach`) is
+        resolved by the first one."""
         import signal
 
         self._future = future
         for sig in STOP_SIGNALS:
             self._old[sig] = signal.signal(sig, self._handler)
+
+    def attach(self, future) -> None:
+        """Resolve ``future`` on a stop signal (at once if one came already)."""
+        self._future = future
+        if self.received is not None and not future.done():
+            future.set_result("signal")
 
     def _handler(self, signum, _frame) -> None:
         if self.received is None:
@@ -249,6 +257,10 @@ def run_nodes(prog: str, build, args=None) -> int:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes = []
     stop = StopSignals()
+    # from here on a stop signal is only recorded: the nodes are built completely (a
+    # SystemExit raised inside an import or an rclpy call would not be clean), then
+    # spinning ends at once and they are destroyed
+    stop.install()
     try:
         try:
             nodes, done = build()
@@ -259,7 +271,7 @@ def run_nodes(prog: str, build, args=None) -> int:
         executor = make_executor()
         for n in nodes:
             executor.add_node(n)
-        stop.install(done)
+        stop.attach(done)
         try:
             while rclpy.ok() and not done.done():
                 executor.spin_until_future_complete(done, timeout_sec=SPIN_SLICE)

@@ -352,6 +352,22 @@ def main(args: list[str] | None = None) -> int:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     status = 0
+    stopped: list[str] = []  # a stop signal before the node exists: stop right after
+
+    def on_signal(signum, _frame):
+        ignore_repeats()
+        reason = signal.Signals(signum).name
+        if node is None:
+            stopped.append(reason)
+            return
+        node.request_stop(reason)
+        wake = getattr(executor, "wake", None)
+        if wake is not None:
+            wake()
+
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, on_signal)
+    executor = None
     try:
         try:
             node = RecorderNode()
@@ -359,18 +375,10 @@ def main(args: list[str] | None = None) -> int:
         except (RecorderError, OSError) as exc:
             print(f"formation_recorder: error: {exc}", file=sys.stderr)
             return 2
+        if stopped:
+            node.request_stop(stopped[0])
         settle_heap()
         executor.add_node(node)
-
-        def on_signal(signum, _frame):
-            ignore_repeats()
-            node.request_stop(signal.Signals(signum).name)
-            wake = getattr(executor, "wake", None)
-            if wake is not None:
-                wake()
-
-        for sig in STOP_SIGNALS:
-            signal.signal(sig, on_signal)
         # Python runs signal handlers between bytecodes of the main thread; spinning
         # in short slices guarantees that even when no message arrives.
         while rclpy.ok() and not node.done.done():
