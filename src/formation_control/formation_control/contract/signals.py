@@ -13,7 +13,8 @@ SIGINT on top, so a node often gets two.  A Python-level handler cannot take
 the second one during interpreter finalization (Python then resets its handlers
 to the default action, and the process would die of SIGINT, exit code -2),
 but an *ignored* SIGINT stays ignored to the end.  A later SIGTERM (the launch
-system's escalation) still ends the process.
+system's escalation) still ends a process that is still running; one that is
+shutting down already ignores both (:func:`ignore_all`): it ends by itself.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import signal
 import sys
 from collections.abc import Callable
 
-__all__ = ["STOP_SIGNALS", "ignore_repeats", "install_early"]
+__all__ = ["STOP_SIGNALS", "ignore_all", "ignore_repeats", "install_early"]
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -31,6 +32,12 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 def ignore_repeats() -> None:
     """After the first stop signal: ignore SIGINT from now on."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def ignore_all() -> None:
+    """While the process shuts down: ignore every stop signal (it ends by itself)."""
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
 
 
 def install_early(status: Callable[[int], int] = lambda _signum: 0) -> None:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from formation_control.contract.signals import STOP_SIGNALS, ignore_repeats
+from formation_control.contract.signals import STOP_SIGNALS, ignore_all, ignore_repeats
 from formation_control.contract.topics import MODES, QosSpec
 from formation_control.core.scenario import (
     Scenario,
@@ -211,18 +211,12 @@ class StopSignals:
         if self._future is not None and not self._future.done():
             self._future.set_result("signal")
 
-    def restore_exit(self) -> None:
-        """After spinning: SIGINT stays ignored once one came (repeats are the
-        terminal's and the launch system's copies); SIGTERM ends the process at
-        once with status 0."""
-        import signal
-
-        def _exit(_signum, _frame):
-            raise SystemExit(0)
-
-        signal.signal(signal.SIGTERM, _exit)
-        if self.received is None:
-            signal.signal(signal.SIGINT, _exit)
+    def stopping(self) -> None:
+        """After spinning: the process is ending already; further stop signals are
+        ignored (raising from a handler now would unwind through rclpy's C++
+        destructors: ``terminate called after throwing ... SystemExit``, abort).
+        A hung shutdown still ends with SIGKILL (``ros2 launch`` escalates to it)."""
+        ignore_all()
 
 
 SPIN_SLICE = 0.1  # s: the Python signal handler runs between slices at the latest
@@ -277,7 +271,7 @@ def run_nodes(prog: str, build, args=None) -> int:
                 executor.spin_until_future_complete(done, timeout_sec=SPIN_SLICE)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
-        stop.restore_exit()
+        stop.stopping()
         for n in nodes:
             closer = getattr(n, "report", None)
             if closer is not None:

@@ -60,7 +60,7 @@ from formation_control.bag.writer import (
     topics_from_scenario,
 )
 from formation_control.contract.schedule import Schedule
-from formation_control.contract.signals import STOP_SIGNALS, ignore_repeats
+from formation_control.contract.signals import STOP_SIGNALS, ignore_all, ignore_repeats
 from formation_control.contract.topics import TOPIC_CLOCK, TOPIC_PHASE, TOPIC_SCHEDULE, topic_odom
 
 from .base import ConfigError, declare
@@ -392,6 +392,7 @@ def main(args: list[str] | None = None) -> int:
         print(f"formation_recorder: error: {type(exc).__name__}: {exc}", file=sys.stderr)
         status = 1
     finally:
+        ignore_all()  # closing the bag: it ends by itself (contract/signals.py)
         if node is not None:
             try:
                 node.close()
