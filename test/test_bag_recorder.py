@@ -267,10 +267,7 @@ def test_read_run_truncated(ts, tmp_path):
     size = mcap.stat().st_size
     with mcap.open("r+b") as f:
         f.truncate(size // 2)
-    with pytest.raises(
-        BagError,
-        match=r"bag .*run (cannot be opened \(corrupt or truncated\?\)|is corrupt or truncated): ",
-    ):
+    with pytest.raises(BagError, match=r"bag .*run is unfinished: run.mcap has no MCAP footer"):
         read_run(bag)
 
 
@@ -304,9 +301,10 @@ def test_read_run_unclosed_bag(ts, tmp_path):
     rec = BagRecorder(bag)
     rec.add_topic("/robot_1/odom", *contract_topic("/robot_1/odom"))
     rec.write("/robot_1/odom", 1, _odom(ts, 0.0, 0, 0, 0, 0, 0))
-    with pytest.raises(BagError, match="no metadata.yaml"):
+    with pytest.raises(BagError, match="unfinished: run.mcap has no MCAP footer"):
         read_run(bag)
     rec.close()
+    read_run(bag, required=["/robot_1/odom"])
 
 
 def test_string_data_parser(ts):

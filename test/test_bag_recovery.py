@@ -163,7 +163,7 @@ def test_unclosed_writer(sim, tmp_path):
         expected = sum(1 for e, _, _ in ends if e <= len(raw_open))
         copy = tmp_path / "killed"
         shutil.copytree(tmp_path / "open", copy)
-        assert "no metadata.yaml" in bag_problem(copy)
+        assert "no MCAP footer" in bag_problem(copy)
         sal = repair_bag(copy)
         assert sal.messages == expected > 0
         assert len(_messages(copy / "open.mcap")) == expected

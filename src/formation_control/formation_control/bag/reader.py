@@ -46,6 +46,7 @@ from formation_control.contract.timing import stamp_seconds
 from formation_control.contract.topics import F64ARRAY, ODOM, STRING, WRENCH
 
 from .cdr import cdr_step
+from .recovery import bag_problem
 from .topics import required_topics
 
 __all__ = ["BagError", "read_run"]
@@ -128,6 +129,9 @@ def read_run(
         raise BagError(f"bag {path} does not exist")
     if path.is_dir() and not (path / "metadata.yaml").exists():
         raise BagError(f"bag {path} has no metadata.yaml (recording not closed?)")
+    problem = bag_problem(path)
+    if problem:
+        raise BagError(f"bag {path} is unfinished: {problem} (recording not closed?)")
 
     typestore = get_typestore(Stores.ROS2_JAZZY)
     reader = _open_reader(path)

@@ -5,11 +5,25 @@ hands them to ``rosbags.rosbag2.Writer`` with the message definitions and
 RIHS01 hashes of the rosbags Jazzy typestore.  :func:`topics_from_scenario`
 lists the topics a scenario's run publishes (:func:`~.topics.scenario_topics`)
 from the scenario YAML alone.
+
+Durability: the bag is valid wherever it is cut.  ``metadata.yaml`` is
+written when the bag is opened and rewritten (atomically) at every
+:meth:`BagRecorder.checkpoint`, with ``custom_data.state: recording`` until
+:meth:`BagRecorder.close` writes the final one.  Messages go to the MCAP
+file in chunks of at most ``chunk_bytes`` (rosbags alone buffers 1 MiB),
+each flushed to the kernel when it is full and at every checkpoint, so a
+process killed outright loses at most the pending chunk; what reached the
+file is read back by :mod:`.recovery`.  Free space is checked at every
+flush: below ``reserve_bytes`` the bag stops taking messages
+(:attr:`BagRecorder.stopped` says why) and can still be closed in the
+reserve.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
+from io import StringIO
 from pathlib import Path
 
 from rosbags.interfaces import Qos
@@ -19,7 +33,23 @@ from rosbags.typesys import Stores, get_typestore
 
 from .topics import scenario_topics
 
-__all__ = ["BagRecorder", "RecorderError", "topics_from_scenario"]
+__all__ = [
+    "BagRecorder",
+    "RecorderError",
+    "CHUNK_BYTES",
+    "RESERVE_BYTES",
+    "free_bytes",
+    "topics_from_scenario",
+]
+
+CHUNK_BYTES = 64 * 1024  # at most this much of a bag is lost to a SIGKILL (+ the tail)
+RESERVE_BYTES = 32 * 2**20  # free space kept on the bag's file system
+
+
+def free_bytes(path: str | Path) -> int:
+    """Bytes an unprivileged writer may still use on the file system of ``path``."""
+    st = os.statvfs(path)
+    return st.f_bavail * st.f_frsize
 
 
 class RecorderError(Exception):
@@ -46,11 +76,25 @@ class BagRecorder:
         storage: str = "mcap",
         version: int = 9,
         typestore=None,
+        chunk_bytes: int = CHUNK_BYTES,
+        reserve_bytes: int = RESERVE_BYTES,
     ) -> None:
         self.path = Path(path)
         if self.path.exists():
             raise RecorderError(
                 f"output {self.path} exists already; the recorder only creates new bags"
+            )
+        self.reserve_bytes = int(reserve_bytes)
+        self.chunk_bytes = int(chunk_bytes)
+        parent = self.path.parent if str(self.path.parent) else Path(".")
+        try:
+            free = free_bytes(parent)
+        except OSError as exc:
+            raise RecorderError(f"cannot use {parent}: {exc.strerror or exc}") from None
+        if free < self.reserve_bytes:
+            raise RecorderError(
+                f"only {free / 2**20:.1f} MiB free on {parent}, below the reserve of "
+                f"{self.reserve_bytes / 2**20:.1f} MiB; not recording"
             )
         plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}.get(storage)
         if plugin is None:
@@ -61,6 +105,13 @@ class BagRecorder:
         self.connections: dict[str, object] = {}
         self.counts: dict[str, int] = {}
         self.closed = False
+        #: why the bag stopped taking messages ("" while recording): free space below
+        #: the reserve, or a write error
+        self.stopped = ""
+        self.refused = 0  # messages not written after the stop
+        self._writers: dict[str, Callable[[int, bytes], None]] = {}
+        self._mcap = getattr(self._writer.storage, "chunk", None) is not None
+        self.checkpoint()
 
     def add_topic(self, name: str, msgtype: str, qos: Qos | Sequence[Qos] | str | None = None):
         """Register a topic (a rosbag2 connection); returns the rosbags Connection."""
@@ -91,17 +142,124 @@ class BagRecorder:
         conn = self.connections[name]
         write = self._writer.write
         counts = self.counts
+        storage = self._writer.storage if self._mcap else None
+        limit = self.chunk_bytes
 
         def write_one(timestamp_ns: int, raw: bytes) -> None:
+            if self.stopped:
+                self.refused += 1
+                return
             write(conn, timestamp_ns, raw)
             counts[name] += 1
+            if storage is not None and storage.chunk.bio.tell() > limit:
+                self._flush()
 
         return write_one
 
     def write(self, name: str, timestamp_ns: int, raw: bytes | memoryview) -> None:
         """Append one serialized message of topic ``name`` at log time ``timestamp_ns``."""
-        self._writer.write(self.connections[name], int(timestamp_ns), raw)
-        self.counts[name] += 1
+        write = self._writers.get(name)
+        if write is None:
+            write = self._writers[name] = self.writer_for(name)
+        write(int(timestamp_ns), raw)
+
+    # ---- durability
+    def _flush(self) -> None:
+        """Write the pending MCAP chunk to the file and the kernel; check the free space."""
+        if self.stopped or self.closed:
+            return
+        try:
+            if self._mcap:
+                storage = self._writer.storage
+                if storage.chunk.bio.tell():
+                    storage.close_chunk()
+                storage.bio.flush()
+            free = free_bytes(self.path)
+        except OSError as exc:
+            self.stopped = f"write error: {exc.strerror or exc}"
+            return
+        if free < self.reserve_bytes:
+            self.stopped = (
+                f"free space on {self.path} fell to {free / 2**20:.1f} MiB, below the "
+                f"reserve of {self.reserve_bytes / 2**20:.1f} MiB"
+            )
+
+    def checkpoint(self) -> None:
+        """Flush the pending messages and rewrite ``metadata.yaml`` with the counts so far.
+
+        After it returns, the bag on disk holds every message written so far and
+        a ``metadata.yaml`` whose counts are those messages
+        (``custom_data.state: recording``).
+        """
+        if self.closed:
+            return
+        self._flush()
+        try:
+            self._write_metadata(self._metadata_text("recording"))
+        except OSError as exc:
+            if not self.stopped:
+                self.stopped = f"cannot write metadata.yaml: {exc.strerror or exc}"
+
+    def _metadata_text(self, state: str) -> str:
+        """``metadata.yaml`` as rosbags' ``Writer.close`` writes it, for the messages so far."""
+        from rosbags.rosbag2.metadata import dump_qos_v8, dump_qos_v9
+        from rosbags.rosbag2.writer import ConnectionExtRosbag2
+        from ruamel.yaml import YAML
+
+        w = self._writer
+        count = sum(w.counts.values())
+        start = w.min_timestamp if count else 0
+        duration = max(0, w.max_timestamp - w.min_timestamp) if count else 0
+        dump_qos = dump_qos_v9 if w.version >= 9 else dump_qos_v8
+        name = w.storage.path.name
+        custom = {**(w.custom_data or {}), "state": state}
+        if self.stopped:
+            custom["recording_stopped"] = self.stopped
+        info = {
+            "version": w.version,
+            "storage_identifier": w.storage_plugin.name.lower(),
+            "relative_file_paths": [name],
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": count,
+            "topics_with_message_count": [
+                {
+                    "topic_metadata": {
+                        "name": c.topic,
+                        "type": c.msgtype,
+                        "serialization_format": c.ext.serialization_format,
+                        "offered_qos_profiles": dump_qos(c.ext.offered_qos_profiles),
+                        "type_description_hash": c.digest,
+                    },
+                    "message_count": w.counts[c.id],
+                }
+                for c in w.connections
+                if isinstance(c.ext, ConnectionExtRosbag2)
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "files": [
+                {
+                    "path": name,
+                    "starting_time": {"nanoseconds_since_epoch": start},
+                    "duration": {"nanoseconds": duration},
+                    "message_count": count,
+                }
+            ],
+            "custom_data": custom,
+            "ros_distro": "rosbags",
+        }
+        yaml = YAML(typ="safe")
+        yaml.default_flow_style = False
+        out = StringIO()
+        yaml.dump({"rosbag2_bagfile_information": info}, out)
+        return out.getvalue()
+
+    def _write_metadata(self, text: str) -> None:
+        meta = self.path / "metadata.yaml"
+        tmp = meta.with_suffix(".yaml.tmp")
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, meta)
 
     def set_custom_data(self, key: str, value: str) -> None:
         self._writer.set_custom_data(key, value)
@@ -111,6 +269,8 @@ class BagRecorder:
         if self.closed:
             return
         self.closed = True
+        if self.stopped:
+            self._writer.set_custom_data("recording_stopped", self.stopped)
         self._writer.close()
 
     def __enter__(self) -> BagRecorder:

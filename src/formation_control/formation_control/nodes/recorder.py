@@ -28,8 +28,20 @@ receipt order; stamped messages keep their ``header.stamp`` which the analysis u
 depend on DDS delivery jitter.
 
 Stopping: on ``/formation/phase`` == ``finished`` (if ``stop_on_finished``)
-after ``drain_time`` wall seconds, on SIGINT/SIGTERM, or when the context shuts
-down.  The bag is closed (``metadata.yaml`` written) on every path.
+after ``drain_time`` wall seconds, on SIGINT/SIGTERM (also one that arrives
+while the node is still starting), or when the context shuts down.  The bag is
+closed (``metadata.yaml`` written) on every path.
+
+Durability (:class:`~formation_control.bag.writer.BagRecorder`): every
+``checkpoint_period`` wall seconds the pending messages are flushed to the
+MCAP file and ``metadata.yaml`` is rewritten with the counts so far, so a
+SIGKILL loses at most the last chunk (64 KiB) or period, and
+``formation_bag_repair`` / ``formation_analyze`` read the rest.  Free space:
+the recorder does not start with less than ``reserve_mb`` MiB free; when the
+free space falls below it while recording, it stops recording, closes the bag
+in the reserve (``custom_data.recording_stopped`` says why), logs one error
+line and exits with status 0: the run goes on without a recorder and its
+analysis reports the bag's early end.
 """
 
 from __future__ import annotations
@@ -53,7 +65,12 @@ from rosbags.interfaces import Qos
 
 from formation_control.bag.cdr import cdr_stamp, cdr_string
 from formation_control.bag.topics import contract_topic, make_qos
-from formation_control.bag.writer import BagRecorder, RecorderError, topics_from_scenario
+from formation_control.bag.writer import (
+    RESERVE_BYTES,
+    BagRecorder,
+    RecorderError,
+    topics_from_scenario,
+)
 from formation_control.contract.topics import TOPIC_CLOCK, TOPIC_PHASE
 
 from .common import make_executor, settle_heap, use_fastdds_profile
@@ -124,6 +141,20 @@ class RecorderNode(Node):
         )
 
         self.declare_parameter(
+            "checkpoint_period",
+            0.5,
+            ParameterDescriptor(
+                description="wall seconds between bag checkpoints (flush + metadata.yaml)", **ro
+            ),
+        )
+        self.declare_parameter(
+            "reserve_mb",
+            RESERVE_BYTES / 2**20,
+            ParameterDescriptor(
+                description="MiB of free space kept; recording stops below it", **ro
+            ),
+        )
+        self.declare_parameter(
             "executor",
             "events",
             ParameterDescriptor(
@@ -150,7 +181,14 @@ class RecorderNode(Node):
         self.stop_on_finished = bool(self.get_parameter("stop_on_finished").value)
         self.drain_time = float(self.get_parameter("drain_time").value)
 
-        self.bag = BagRecorder(output)
+        period = float(self.get_parameter("checkpoint_period").value)
+        reserve = float(self.get_parameter("reserve_mb").value)
+        if not (0 < period <= 60 and reserve >= 0):
+            raise RecorderError(
+                "parameters 'checkpoint_period' (0 < s <= 60) and 'reserve_mb' (>= 0) "
+                f"out of range: {period}, {reserve}"
+            )
+        self.bag = BagRecorder(output, reserve_bytes=int(reserve * 2**20))
         self.bag.set_custom_data("recorder", "formation_recorder")
         self.counts = self.bag.counts  # topic -> messages written
         self.done = Future()
@@ -166,6 +204,7 @@ class RecorderNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._drain_timer = None
         self._started = time.monotonic()
+        self._checkpoint_timer = self.create_timer(period, self.checkpoint, clock=self._steady)
 
         self.discover = not topics
         for topic in topics:
@@ -284,6 +323,13 @@ class RecorderNode(Node):
                 max(self.drain_time, 1e-3), self._drained, clock=self._steady
             )
 
+    def checkpoint(self) -> None:
+        """Flush the bag and rewrite its metadata; stop when the bag stopped (free space)."""
+        self.bag.checkpoint()
+        if self.bag.stopped and not self.done.done():
+            self.get_logger().error(f"recording stopped: {self.bag.stopped}; closing the bag")
+            self.request_stop("recording stopped")
+
     def _drained(self) -> None:
         self.request_stop("finished")
 
@@ -313,7 +359,21 @@ def main(args: list[str] | None = None) -> int:
     # returns normally and the bag is closed in the finally below.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
+    executor = None
     status = 0
+    received: list[int] = []
+
+    def on_signal(signum, _frame):
+        # a signal while the node is being built is kept and acted on once it exists
+        received.append(signum)
+        if node is not None:
+            node.request_stop(signal.Signals(signum).name)
+        wake = getattr(executor, "wake", None)
+        if wake is not None:
+            wake()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
     try:
         try:
             node = RecorderNode()
@@ -321,17 +381,10 @@ def main(args: list[str] | None = None) -> int:
         except (RecorderError, OSError) as exc:
             print(f"formation_recorder: error: {exc}", file=sys.stderr)
             return 2
+        if received:
+            node.request_stop(signal.Signals(received[0]).name)
         settle_heap()
         executor.add_node(node)
-
-        def on_signal(signum, _frame):
-            node.request_stop(signal.Signals(signum).name)
-            wake = getattr(executor, "wake", None)
-            if wake is not None:
-                wake()
-
-        signal.signal(signal.SIGINT, on_signal)
-        signal.signal(signal.SIGTERM, on_signal)
         # Python runs signal handlers between bytecodes of the main thread; spinning
         # in short slices guarantees that even when no message arrives.
         while rclpy.ok() and not node.done.done():
