@@ -36,6 +36,7 @@ from pathlib import Path
 
 __all__ = [
     "FleetRun",
+    "fleet_processes",
     "namespaces_available",
     "run_fleet",
     "fleet_commands",
@@ -74,42 +75,28 @@ def profile_path(profile: str) -> str:
     return str(named.get(profile, profile))
 
 
-def _exe(name: str) -> str:
-    found = shutil.which(name)
-    if found is None:
-        raise FileNotFoundError(f"{name} not on PATH (source scripts/env.sh)")
-    return found
+def fleet_processes(
+    scenario: Path, robots: list[str], mode: str, rate: float, duration: float, bag: Path | None
+) -> list:
+    """The run's processes (:func:`formation_control.contract.processes.run_processes`, as
+    ``formation_demo`` starts them) without the visualizer: one host each."""
+    from formation_control.contract.processes import run_processes
 
-
-def _ros_args(params: dict) -> list[str]:
-    out = ["--ros-args"]
-    for key, value in params.items():
-        text = ("true" if value else "false") if isinstance(value, bool) else value
-        out += ["-p", f"{key}:={float(text)!r}" if isinstance(value, float) else f"{key}:={text}"]
-    return out
+    # the 3D view is not part of the exchange the links are measured on
+    return run_processes(scenario, robots, mode, rate, duration, bag, visualize=False)
 
 
 def fleet_commands(
     scenario: Path, robots: list[str], mode: str, rate: float, duration: float, bag: Path | None
 ) -> dict[str, list[str]]:
     """``{host: argv}`` of a run: what ``formation_demo`` starts, in its order."""
-    sc = str(scenario)
-    common = {"scenario": sc, "mode": mode, "rate": float(rate)}
-    sim_time = mode == "lockstep"
-    record = bag is not None
-    cmds: dict[str, list[str]] = {}
-    if record:
-        cmds["recorder"] = [_exe("formation_recorder")] + _ros_args(
-            {"output": str(bag), "scenario": sc, "use_sim_time": True}
-        )
-    flags = {"expect_recorder": record, "use_sim_time": sim_time}
-    cmds["exosystem"] = [_exe("formation_exosystem")] + _ros_args({**common, **flags})
-    for name in robots:
-        cmds[name] = [_exe("formation_robot")] + _ros_args({**common, "robot_id": name, **flags})
-    cmds["supervisor"] = [_exe("formation_supervisor")] + _ros_args(
-        {**common, "expect_recorder": record, "duration": float(duration)}
-    )
-    return cmds
+    from formation_control.contract.processes import ros_arguments
+    from formation_control.tools.process_group import executable
+
+    return {
+        p.name: executable(p.executable) + ros_arguments(p)
+        for p in fleet_processes(scenario, robots, mode, rate, duration, bag)
+    }
 
 
 @dataclass
@@ -126,10 +113,11 @@ class FleetRun:
     duration: float = 0.0
     timed_out: bool = False
 
+    required: tuple[str, ...] = ("supervisor",)  # the processes the run waits for
+
     @property
     def ok(self) -> bool:
-        waited = ("supervisor", "recorder")
-        return not self.timed_out and all(self.returncodes.get(n, 0) == 0 for n in waited)
+        return not self.timed_out and all(self.returncodes.get(n, 0) == 0 for n in self.required)
 
     @property
     def rtf(self) -> float | None:
@@ -233,10 +221,11 @@ def run_fleet(
     out = Path(out)
     (out / "logs").mkdir(parents=True, exist_ok=True)
     robots = [r.name for r in sc.robots]
-    cmds = fleet_commands(
-        Path(scenario).resolve(), robots, mode, rate, duration, out / "bag" if record else None
-    )
-    run = FleetRun(out=out, duration=duration)
+    bag = out / "bag" if record else None
+    where = (Path(scenario).resolve(), robots, mode, rate, duration, bag)
+    cmds = fleet_commands(*where)
+    required = tuple(p.name for p in fleet_processes(*where) if p.required)
+    run = FleetRun(out=out, duration=duration, required=required)
     if bridge and (delay or loss):
         raise ValueError("a bridge has no delay or loss")
     link = ["--bridge"] if bridge else ["--delay-ms", repr(delay * 1e3), "--loss", repr(loss)]
@@ -278,7 +267,7 @@ def run_fleet(
                 env=env,
                 preexec_fn=_batch if mode == "lockstep" else None,
             )
-        waited = [procs[n] for n in ("supervisor", "recorder") if n in procs]
+        waited = [procs[n] for n in required]
         end = time.monotonic() + timeout
         while any(p.poll() is None for p in waited):
             if time.monotonic() > end:

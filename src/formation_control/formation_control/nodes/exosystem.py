@@ -27,14 +27,15 @@ from formation_control.contract.topics import (
     QOS_DATA,
     TOPIC_CLOCK,
     expected_subscribers,
+    frame_base,
     topic_disturbance,
 )
 from formation_control.core.group import RobotGroup
 from formation_control.core.scenario import Scenario
 
 from . import conversions as cv
-from .base import FormationNode
-from .common import ConfigError, qos_profile, run_node
+from .base import PARAMS, FormationNode
+from .common import ConfigError, print_help, qos_profile, run_node, wants_help
 
 __all__ = ["ExosystemNode", "main"]
 
@@ -66,7 +67,7 @@ class ExosystemNode(FormationNode):
         self.create_subscription(ClockMsg, TOPIC_CLOCK, self._on_clock, qos_profile(QOS_CLOCK))
         self.k = 0  # next step to publish
         self.progress = 0
-        self._codecs = [cv.WrenchCodec(f"{name}/base_link") for name in self.names]
+        self._codecs = [cv.WrenchCodec(frame_base(name)) for name in self.names]
 
     def _on_clock(self, msg: ClockMsg) -> None:
         if self.schedule is None:
@@ -114,6 +115,8 @@ class ExosystemNode(FormationNode):
 
 
 def main(args=None) -> int:
+    if wants_help(args):
+        return print_help("formation_exosystem", __doc__.split("\n\n")[0], {**PARAMS, **EXO_PARAMS})
     return run_node("formation_exosystem", ExosystemNode, args)
 
 
