@@ -8,7 +8,9 @@ One process per robot (``formation_robot``), the exosystem, the supervisor
 installed package (``<prefix>/lib/formation_control/<exe>``, as ``ros2 run``
 resolves them) in one process group of their own, so a terminal Ctrl-C reaches
 only the demo, which forwards SIGINT to every child, waits up to
-:data:`~.process_group.GRACE` s and SIGKILLs stragglers (:mod:`.process_group`).
+:data:`~.process_group.GRACE` s (the recorder, closing its bag,
+:data:`~.process_group.RECORDER_GRACE` s) and SIGKILLs stragglers
+(:mod:`.process_group`).
 Each child's stdout/stderr go to
 ``DIR/logs/<name>.{out,err}``; the children's pids are printed (``[demo]
 started <name> pid <pid>``) and written to ``DIR/pids.json``.
@@ -38,7 +40,7 @@ from pathlib import Path
 from formation_control.contract.processes import ros_arguments, run_processes
 
 from .demo_args import DemoError, default_scenario, parse_args, validate
-from .process_group import GRACE, Child, ProcessGroup, executable
+from .process_group import GRACE, RECORDER_GRACE, Child, ProcessGroup, executable
 from .progress import Listener, RunProgress
 
 __all__ = [
@@ -87,7 +89,15 @@ def _children(args, scenario) -> list[Child]:
         duration=float(args.duration),
         bag=None if args.no_record else args.out / "bag",
     )
-    return [Child(p.name, executable(p.executable) + ros_arguments(p), p.required) for p in procs]
+    return [
+        Child(
+            p.name,
+            executable(p.executable) + ros_arguments(p),
+            p.required,
+            grace=RECORDER_GRACE if p.executable == "formation_recorder" else None,
+        )
+        for p in procs
+    ]
 
 
 def _say(text: str, stream=None) -> None:
@@ -247,6 +257,9 @@ def run(args, scenario) -> int:
 
 def _analyze(args, scenario, sigs) -> int:
     bag = args.out / "bag"
+    stopped = _recording_stopped(bag)
+    if stopped:
+        _say(f"[demo] warning: the recorder stopped early: {stopped}", sys.stderr)
     _say(f"[demo] analyzing {bag}")
     try:
         from formation_control.tools.analyze import analyze
@@ -269,6 +282,18 @@ def _analyze(args, scenario, sigs) -> int:
     _headline(args.out, scenario, result)
     _coverage_lines(args.out)
     return 0
+
+
+def _recording_stopped(bag: Path) -> str:
+    """Why the recorder stopped before the run ended (its bag's metadata), or ``""``."""
+    import yaml
+
+    try:
+        meta = yaml.safe_load((bag / "metadata.yaml").read_text(encoding="utf-8"))
+        custom = meta["rosbag2_bagfile_information"].get("custom_data") or {}
+    except (OSError, ValueError, KeyError, TypeError, yaml.YAMLError):
+        return ""
+    return str(custom.get("recording_stopped") or "")
 
 
 def _coverage_lines(out: Path) -> None:

@@ -2,9 +2,10 @@
 
 :class:`ProcessGroup` starts every :class:`Child` in one process group of its
 own (the first child's pid), its stdout/stderr in ``<log_dir>/<name>.{out,err}``;
-:meth:`ProcessGroup.stop` sends SIGINT, waits up to :data:`GRACE` s and SIGKILLs
-what is left.  :func:`executable` resolves an installed executable like
-``ros2 run`` does.
+:meth:`ProcessGroup.stop` sends one SIGINT, waits up to :data:`GRACE` s (a
+child's own ``grace`` if it has one: the recorder closing its bag gets
+:data:`RECORDER_GRACE`) and SIGKILLs what is left.  :func:`executable` resolves an
+installed executable like ``ros2 run`` does.
 """
 
 from __future__ import annotations
@@ -17,10 +18,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["GRACE", "Child", "ProcessGroup", "executable"]
+__all__ = ["GRACE", "RECORDER_GRACE", "Child", "ProcessGroup", "executable"]
 
 PKG = "formation_control"
 GRACE = 1.5  # s between the forwarded SIGINT and SIGKILL
+#: the recorder's: it drains what DDS still delivers and writes the MCAP summary
+#: and metadata.yaml; its bag is valid before that too (checkpoints), this is margin
+RECORDER_GRACE = 10.0
 
 
 def executable(name: str) -> list[str]:
@@ -52,6 +56,7 @@ class Child:
     name: str
     cmd: list[str]
     required: bool = False  # the run is over when every required child has exited
+    grace: float | None = None  # s from SIGINT to SIGKILL; None = the group's
     proc: subprocess.Popen | None = None
     out_path: Path | None = None
     err_path: Path | None = None
@@ -164,8 +169,11 @@ class ProcessGroup:
                     c.proc.send_signal(signal.SIGINT)
                 except ProcessLookupError:
                     pass
-        deadline = time.monotonic() + grace
-        while time.monotonic() < deadline and any(c.poll() is None for c in targets):
+        t0 = time.monotonic()
+        deadline = {
+            id(c): t0 + (grace if c.grace is None else max(grace, c.grace)) for c in targets
+        }
+        while any(c.poll() is None and time.monotonic() < deadline[id(c)] for c in targets):
             time.sleep(0.02)
         for c in targets:
             if c.poll() is None:
