@@ -11,7 +11,7 @@ publishes (:func:`~.topics.scenario_topics`) from the scenario YAML alone.
 Durability: the bag is valid wherever it is cut.  ``metadata.yaml`` is
 written when the bag is opened and rewritten (atomically) at every
 :meth:`BagRecorder.checkpoint`, with ``custom_data.state: recording`` until
-:meth:`BagRecorder.close` writes the final one.  Messages go to the MCAP
+:meth:`BagRecorder.close` writes the final one (``state: closed``).  Messages go to the MCAP
 file in chunks of at most ``chunk_bytes`` (rosbags alone buffers 1 MiB),
 each flushed to the kernel when it is full and at every checkpoint, so a
 process killed outright loses at most the pending chunk; what reached the
@@ -295,6 +295,7 @@ class BagRecorder:
         if self.closed:
             return
         self.closed = True
+        self._writer.set_custom_data("state", "closed")
         if self.stopped:
             self._writer.set_custom_data("recording_stopped", self.stopped)
         # rosbags names itself as the distribution; the bag is a Jazzy bag (MCAP's
