@@ -73,6 +73,7 @@ from formation_control.bag.writer import (
     topics_from_scenario,
 )
 from formation_control.contract.schedule import Schedule
+from formation_control.contract.signals import STOP_SIGNALS, ignore_repeats
 from formation_control.contract.topics import TOPIC_CLOCK, TOPIC_PHASE, TOPIC_SCHEDULE, topic_odom
 
 from .base import ConfigError, declare
@@ -380,21 +381,23 @@ def main(args: list[str] | None = None) -> int:
     # returns normally and the bag is closed in the finally below.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
-    executor = None
     status = 0
-    received: list[int] = []
+    stopped: list[str] = []  # a stop signal before the node exists: stop right after
 
     def on_signal(signum, _frame):
-        # a signal while the node is being built is kept and acted on once it exists
-        received.append(signum)
-        if node is not None:
-            node.request_stop(signal.Signals(signum).name)
+        ignore_repeats()
+        reason = signal.Signals(signum).name
+        if node is None:
+            stopped.append(reason)
+            return
+        node.request_stop(reason)
         wake = getattr(executor, "wake", None)
         if wake is not None:
             wake()
 
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, on_signal)
+    executor = None
     try:
         try:
             node = RecorderNode()
@@ -402,8 +405,8 @@ def main(args: list[str] | None = None) -> int:
         except (RecorderError, OSError) as exc:
             print(f"formation_recorder: error: {exc}", file=sys.stderr)
             return 2
-        if received:
-            node.request_stop(signal.Signals(received[0]).name)
+        if stopped:
+            node.request_stop(stopped[0])
         settle_heap()
         executor.add_node(node)
         # Python runs signal handlers between bytecodes of the main thread; spinning
