@@ -2,9 +2,10 @@
 
 :class:`ProcessGroup` starts every :class:`Child` in one process group of its
 own (the first child's pid), its stdout/stderr in ``<log_dir>/<name>.{out,err}``;
-:meth:`ProcessGroup.stop` sends SIGINT, waits up to :data:`GRACE` s and SIGKILLs
-what is left.  :func:`executable` resolves an installed executable like
-``ros2 run`` does.
+:meth:`ProcessGroup.stop` sends one SIGINT, waits up to :data:`GRACE` s (a
+child's own ``grace`` if it has one: the recorder closing its bag gets
+:data:`RECORDER_GRACE`) and SIGKILLs what is left.  :func:`executable` resolves an
+installed executable like ``ros2 run`` does.
 """
 
 from __future__ import annotations
@@ -17,10 +18,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["GRACE", "Child", "ProcessGroup", "executable"]
+__all__ = ["GRACE", "RECORDER_GRACE", "Child", "ProcessGroup", "executable"]
 
 PKG = "formation_control"
 GRACE = 1.5  # s between the forwarded SIGINT and SIGKILL
+#: the recorder's: it drains what DDS still delivers and writes the MCAP summary
+#: and metadata.yaml; its bag is valid before that too (checkpoints), this is margin
+RECORDER_GRACE = 10.0
 #: s a child may take to install its stop handlers before it is signalled regardless
 READY_WAIT = 1.0
 
@@ -73,6 +77,7 @@ class Child:
     name: str
     cmd: list[str]
     required: bool = False  # the run is over when every required child has exited
+    grace: float | None = None  # s from SIGINT to SIGKILL; None = the group's
     proc: subprocess.Popen | None = None
     out_path: Path | None = None
     err_path: Path | None = None
@@ -196,14 +201,16 @@ class ProcessGroup:
 
     def stop(self, grace: float = GRACE, children: list[Child] | None = None) -> None:
         """SIGINT (to ``children`` or all, unless :meth:`interrupt` sent it already), wait up
-        to ``grace`` s, SIGKILL the rest; reap all."""
+        to ``grace`` s (a child's own ``grace`` if longer), SIGKILL the rest; reap all."""
         targets = [
             c for c in (children if children is not None else self.children) if c.poll() is None
         ]
         start = time.monotonic()
         signalled = self.interrupt(targets)
-        deadline = start + grace
-        while time.monotonic() < deadline and any(c.poll() is None for c in targets):
+        deadline = {
+            id(c): start + (grace if c.grace is None else max(grace, c.grace)) for c in targets
+        }
+        while any(c.poll() is None and time.monotonic() < deadline[id(c)] for c in targets):
             if not signalled:
                 signalled = self.interrupt(targets, force=time.monotonic() > start + READY_WAIT)
             time.sleep(0.02)
