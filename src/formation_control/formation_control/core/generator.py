@@ -1,0 +1,231 @@
+"""Seeded random scenarios in the scenario schema (docs/scenario.md), for tests and benchmarks.
+
+:func:`generate_scenario` draws, from one integer seed,
+
+* a fleet of ``N ∈ [3, 10]`` robots with heterogeneous nominal masses and
+  inertias, front-point distances ``d_ac``, mismatches ``δ`` and inertia
+  shares ``κ`` (true ``m = m⁰ + δ``, ``I = I⁰ + κδ`` stay positive);
+* a connected graph: a random spanning tree, a ring, a ring with chords, or
+  the complete graph, each edge with a random orientation;
+* a random formation ``r*`` (points at least 1.5 m apart), ``z* = (Bᵀ ⊗ I₂) r*``
+  so that it is reachable (eq. (5));
+* ``k ∈ {1, 2, 3}`` harmonics per robot with random, well separated nominal
+  frequencies ``f_h`` and mismatches ``σ_h`` (the true frequencies stay
+  separated too), a random ``Ψ`` (2 × 2k) whose harmonic blocks are
+  nonsingular (so ``(Φ, Ψ)`` is observable and ``T^σ`` of (21) invertible),
+  and ``w(0)`` with random amplitudes and phases;
+* an internal model ``H`` Hurwitz with real eigenvalues (A0, and A2 since Φ has
+  imaginary spectrum) and a random ``N`` with ``(H, N)`` controllable (A1);
+  every robot is checked with :func:`~.exosystem.check_assumptions` for the
+  nominal and the true frequencies before the scenario is returned;
+* ``λ_z`` from the graph and the fleet so that the formation settles before the
+  mismatch (:func:`_formation_gain`), ``K_Z = c M⁰`` with ``c ∈ [30, 80]``;
+* the paper's schedule (mismatch at 15 s, adaptation at 22 s, 40 s) and no Γ,
+  i.e. ``Gamma: auto``.
+
+The result is a plain YAML-ready ``dict`` (:func:`scenario_yaml` writes it);
+``parse_scenario`` accepts it unchanged.  The same seed gives the same
+scenario on every platform (``numpy.random.default_rng``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import yaml
+
+from .exosystem import check_assumptions, phi_matrix
+
+__all__ = ["generate_scenario", "scenario_yaml", "GRAPH_KINDS", "REGRESSION_SEEDS"]
+
+GRAPH_KINDS = ("tree", "ring", "chords", "complete")
+
+#: seeds kept as regression cases (tests; bench/bench_adaptation.py --seed 0 --count 30 covers them)
+REGRESSION_SEEDS = (0, 3, 7, 12)
+
+
+def _edges(rng: np.random.Generator, n: int, kind: str) -> list[tuple[int, int]]:
+    if kind == "tree":
+        order = rng.permutation(n)
+        return [(int(order[i]), int(order[rng.integers(i)])) for i in range(1, n)]
+    ring = [(i, (i + 1) % n) for i in range(n)] if n > 2 else [(0, 1), (1, 2)]
+    if kind == "ring":
+        return ring
+    if kind == "complete":
+        return [(i, j) for i in range(n) for j in range(i + 1, n)]
+    # ring plus 1 .. N-2 random chords
+    present = {frozenset(e) for e in ring}
+    candidates = [
+        (i, j) for i in range(n) for j in range(i + 1, n) if frozenset((i, j)) not in present
+    ]
+    n_chords = int(rng.integers(1, max(2, n - 1))) if candidates else 0
+    picks = rng.choice(len(candidates), size=min(n_chords, len(candidates)), replace=False)
+    return ring + [candidates[int(c)] for c in sorted(picks)]
+
+
+def _incidence(rng: np.random.Generator, n: int, edges) -> np.ndarray:
+    B = np.zeros((n, len(edges)))
+    for l, (i, j) in enumerate(edges):
+        if rng.random() < 0.5:
+            i, j = j, i
+        B[i, l], B[j, l] = 1.0, -1.0
+    return B
+
+
+def _formation(rng: np.random.Generator, n: int) -> np.ndarray:
+    size = 3.0 + 1.5 * math.sqrt(n)
+    pts: list[np.ndarray] = []
+    while len(pts) < n:
+        p = rng.uniform(-size, size, size=2)
+        if all(np.linalg.norm(p - x) >= 1.5 for x in pts):
+            pts.append(p)
+    r = np.array(pts)
+    return np.round(r - r.mean(axis=0), 3)
+
+
+def _frequencies(rng: np.random.Generator, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nominal frequencies and mismatches; nominal and true sets each separated by ≥ 1.25×."""
+    while True:
+        f = np.sort(np.round(rng.uniform(1.5, 14.0, size=k), 2))
+        sigma = np.round(f * rng.uniform(-0.4, 1.0, size=k), 2)
+        # a mismatch of at least 10 % of the frequency, so there is something to adapt to
+        sigma = np.where(np.abs(sigma) < 0.1 * f, 0.1 * f * np.sign(sigma + 1e-9), sigma)
+        sigma = np.round(sigma, 2)
+        ok = True
+        for freqs in (f, np.sort(f + sigma)):
+            if freqs.min() < 1.0 or (k > 1 and np.min(freqs[1:] / freqs[:-1]) < 1.25):
+                ok = False
+        if ok:
+            return f, sigma
+
+
+def _internal_model(rng: np.random.Generator, m: int, f_max: float):
+    """``H = V diag(-λ) V⁻¹`` (λ log-uniform in [2, 12]·f_max, well-conditioned V), random N."""
+    while True:
+        lam = np.sort(f_max * np.exp(rng.uniform(math.log(2.0), math.log(12.0), size=m)))
+        V = np.eye(m) + 0.3 * rng.normal(size=(m, m))
+        if np.linalg.cond(V) > 10.0:
+            continue
+        H = np.round(V @ np.diag(-lam) @ np.linalg.inv(V), 3)
+        N = np.round(rng.uniform(-1.0, 1.0, size=(m, 2)) * rng.uniform(5.0, 25.0), 3)
+        if np.all(np.linalg.eigvals(H).real < -1.0):
+            return H, N
+
+
+def _psi(rng: np.random.Generator, k: int) -> np.ndarray:
+    while True:
+        Psi = np.round(rng.uniform(-2.0, 2.0, size=(2, 2 * k)), 3)
+        blocks = [Psi[:, 2 * h : 2 * h + 2] for h in range(k)]
+        if all(abs(np.linalg.det(b)) > 0.3 for b in blocks):
+            return Psi
+
+
+def _robot_body(rng: np.random.Generator) -> tuple[float, float, float]:
+    """``(m⁰, I⁰, d_ac)`` with ``d²/I⁰`` within a factor 1.5 of ``1/m⁰`` (comparable
+    translational and rotational responses of the front point, eqs. (15)-(16))."""
+    mass = round(float(rng.uniform(0.5, 2.0)), 3)
+    d_ac = round(float(rng.uniform(0.15, 0.3)), 3)
+    inertia = round(float(d_ac**2 * mass * rng.uniform(0.7, 1.5)), 4)
+    return mass, inertia, d_ac
+
+
+def _formation_gain(B: np.ndarray, fleet) -> float | None:
+    """``λ_z`` giving the slowest mode of (19), ``λ_z λ₂(L) min_i(1/m_i, d_i²/I_i)``, a rate
+    of 1.5 1/s (the formation settles long before the mismatch at 15 s), or ``None`` when
+    the fastest mode ``λ_z λ_max(L) max_i(...)`` would exceed 60 1/s (then redraw)."""
+    lam = np.linalg.eigvalsh(B @ B.T)
+    factors = [x for m, i, d in fleet for x in (1.0 / m, d * d / i)]
+    lambda_z = round(1.5 / (lam[1] * min(factors)), 2)
+    if lambda_z * lam[-1] * max(factors) > 60.0:
+        return None
+    return lambda_z
+
+
+def generate_scenario(seed: int) -> dict[str, Any]:
+    """A random valid scenario document (the schema of docs/scenario.md) from ``seed``."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(3, 11))
+    kind = GRAPH_KINDS[int(rng.integers(len(GRAPH_KINDS)))]
+    if kind == "complete" and n > 6:
+        kind = "chords"
+    if kind == "chords" and n == 3:  # the ring of three has no chord left
+        kind = "ring"
+    B = _incidence(rng, n, _edges(rng, n, kind))
+    r_star = _formation(rng, n)
+    z_star = B.T @ r_star
+    k = int(rng.integers(1, 4))
+    while True:
+        fleet = [_robot_body(rng) for _ in range(n)]
+        lambda_z = _formation_gain(B, fleet)
+        if lambda_z is not None:
+            break
+    robots = []
+    for i, (mass, inertia, d_ac) in enumerate(fleet):
+        delta = round(float(mass * rng.uniform(-0.25, 0.5)), 3)
+        kappa = round(float(inertia / mass * rng.uniform(0.5, 1.5)), 4)
+        f, sigma = _frequencies(rng, k)
+        H, N = _internal_model(rng, 2 * k, float(np.max(f + np.maximum(sigma, 0))))
+        for freqs in (f, f + sigma):
+            check_assumptions(H, N, phi_matrix(freqs), f"generated robot {i + 1}")
+        amp = rng.uniform(0.5, 1.5, size=k)
+        phase = rng.uniform(-math.pi, math.pi, size=k)
+        w0 = np.ravel(np.column_stack((amp * np.cos(phase), amp * np.sin(phase))))
+        offset = rng.uniform(-1.5, 1.5, size=2)
+        heading = float(rng.uniform(-math.pi, math.pi))
+        # the front point starts near its place in the formation
+        xa = r_star[i] + offset - d_ac * np.array([math.cos(heading), math.sin(heading)])
+        robots.append(
+            {
+                "name": f"robot_{i + 1}",
+                "mass": mass,
+                "inertia": inertia,
+                "d_ac": d_ac,
+                "delta": delta,
+                "inertia_ratio": kappa,
+                "initial_pose": [round(float(xa[0]), 3), round(float(xa[1]), 3), round(heading, 4)],
+                "initial_velocity": [0.0, 0.0],
+                "exosystem": {
+                    "frequencies": f.tolist(),
+                    "sigma": sigma.tolist(),
+                    "Psi": _psi(rng, k).tolist(),
+                    "w0": np.round(w0, 4).tolist(),
+                },
+                "internal_model": {"H": H.tolist(), "N": N.tolist()},
+                "gains": {"K_Z_nominal_mass_multiple": round(float(rng.uniform(30.0, 80.0)), 1)},
+            }
+        )
+    return {
+        "schema": "formation_control/scenario/v1",
+        "name": f"generated_{seed}",
+        "description": (
+            f"generated by formation_control.core.generator, seed {seed}: {n} robots, "
+            f"{kind} graph with {B.shape[1]} edges, k = {k} harmonics, Gamma auto"
+        ),
+        "graph": {"incidence": B.astype(int).tolist(), "z_star": np.round(z_star, 6).tolist()},
+        "controller": {
+            "lambda_z": lambda_z,
+            "parametrization": "general",
+            "rate": 1000.0,
+        },
+        "robots": robots,
+        "schedule": {"mismatch_time": 15.0, "adaptation_time": 22.0, "duration": 40.0},
+        "simulation": {"log_rate": 100.0, "rtol": 1.0e-8, "atol": 1.0e-10},
+    }
+
+
+def scenario_yaml(doc: dict[str, Any]) -> str:
+    """The YAML text of a scenario document (lists of numbers on one line)."""
+
+    class _Dumper(yaml.SafeDumper):
+        pass
+
+    def _list(dumper, data):
+        flow = all(not isinstance(x, (dict, list)) for x in data) or all(
+            isinstance(x, list) and all(not isinstance(y, (dict, list)) for y in x) for x in data
+        )
+        return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flow)
+
+    _Dumper.add_representer(list, _list)
+    return yaml.dump(doc, Dumper=_Dumper, sort_keys=False, width=100)
