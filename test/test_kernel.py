@@ -17,8 +17,9 @@ import pytest
 
 from formation_control.core import model
 from formation_control.core.controller import ControllerState
+from formation_control.core.generator import generate_scenario
 from formation_control.core.kernel import KernelState, RobotKernel
-from formation_control.core.scenario import load_scenario
+from formation_control.core.scenario import load_scenario, parse_scenario
 from formation_control.core.simulation import (
     EdgeMeasurements,
     RobotGroup,
@@ -29,20 +30,38 @@ from formation_control.core.simulation import (
 )
 
 REPO = Path(__file__).resolve().parents[1]
-SCENARIOS = ["paper_scenario.yaml", "six_robots_two_harmonics.yaml"]
+# the two configs (explicit Γ) and a generated fleet with Gamma auto (k = 3, p = 25) on a
+# schedule short enough for the closed-loop test to freeze the gain and adapt
+SCENARIOS = ["paper_scenario.yaml", "six_robots_two_harmonics.yaml", "generated:14"]
+
+
+def _scenario(name):
+    if name.startswith("generated:"):
+        doc = generate_scenario(int(name.split(":")[1]))
+        doc["schedule"] = {"mismatch_time": 0.3, "adaptation_time": 0.6, "duration": 1.0}
+        return parse_scenario(doc, name)
+    return load_scenario(REPO / "config" / name)
 H = 1e-3
 
 
 @pytest.fixture(scope="module", params=SCENARIOS)
 def fleet(request):
-    sc = load_scenario(REPO / "config" / request.param)
+    sc = _scenario(request.param)
     groups = _groups(sc)  # the batching simulate_sampled uses
     kernels = {int(i): RobotKernel(RobotGroup(sc, [int(i)])) for g in groups for i in g.indices}
     return sc, groups, kernels
 
 
-def _random_inputs(rng, n, m, p):
+def _random_inputs(rng, n, m, p, auto=False):
     scale = 10.0 ** rng.uniform(-3, 2, size=(n, 1))
+    extra = {}
+    if auto:
+        A = rng.normal(size=(n, m, m)) * scale[:, :, None]
+        extra = dict(
+            S=A @ np.swapaxes(A, 1, 2) + 1e-3 * np.eye(m),
+            g=10.0 ** rng.uniform(-8, 2, size=(n, p)),
+            gain=None,
+        )
     return dict(
         nu=rng.normal(size=(n, 2)) * scale,
         phi=rng.uniform(-20, 20, size=n),
@@ -52,12 +71,23 @@ def _random_inputs(rng, n, m, p):
             eta=rng.normal(size=(n, m)) * scale,
             zeta=rng.normal(size=(n, m)) * scale,
             xi_hat=rng.normal(size=(n, p)) * 10.0 ** rng.uniform(-6, 1, size=(n, p)),
+            **extra,
         ),
     )
 
 
 def _kstate(state, a):
-    return KernelState(state.eta[a].tolist(), state.zeta[a].tolist(), state.xi_hat[a].tolist())
+    def row(x):
+        return None if x is None else x[a].tolist()
+
+    return KernelState(
+        state.eta[a].tolist(),
+        state.zeta[a].tolist(),
+        state.xi_hat[a].tolist(),
+        row(state.S),
+        row(state.g),
+        row(state.gain),
+    )
 
 
 def test_controller_output_and_update_bitwise(fleet):
@@ -66,8 +96,9 @@ def test_controller_output_and_update_bitwise(fleet):
     for g in groups:
         c = g.controller
         for _ in range(200):
-            x = _random_inputs(rng, g.n, c.m, c.p)
+            x = _random_inputs(rng, g.n, c.m, c.p, auto=g.auto)
             out = c.output(x["state"], x["nu"], x["phi"], x["s"], x["sdot"])
+            # Gamma auto: (False) S, g advance; (True) the gain is frozen from them
             for adaptation in (False, True):
                 new = c.update(x["state"], out, H, adaptation)
                 for a, i in enumerate(g.indices):
@@ -83,6 +114,12 @@ def test_controller_output_and_update_bitwise(fleet):
                     assert np.array_equal(kn.eta, new.eta[a])
                     assert np.array_equal(kn.zeta, new.zeta[a])
                     assert np.array_equal(kn.xi_hat, new.xi_hat[a])
+                    if g.auto:
+                        assert np.array_equal(kn.S, new.S[a])
+                        assert np.array_equal(kn.g, new.g[a])
+                        assert (kn.gain is None) == (new.gain is None)
+                        if adaptation:
+                            assert np.array_equal(kn.gain, new.gain[a])
 
 
 def test_plant_step_and_front_point_bitwise(fleet):
@@ -171,7 +208,7 @@ def test_kernel_fleet_equals_simulate_sampled_bitwise(fleet):
             if k % every == 0:
                 logs["xi"][i].append(list(st[i].xi_hat))
             if k < K:
-                st[i] = kern.update(st[i], out, h, k >= k_ada and sc.schedule.adaptation)
+                st[i] = kern.update(st[i], out, h, k >= k_ada)
         if k % every == 0:
             logs["q"].append([list(x) for x in q])
             logs["u"].append(u)

@@ -15,6 +15,12 @@ evaluates, for all of them at once,
   ``ζ̇ = H ζ + P₁(V̇, Z)``, ``P₁ = H N M¹(Z) - N F₁(V̇)``;
   ``ξ̂̇ = Γ ρᵀ Z`` while adaptation is on (23).
 
+With ``Gamma: auto`` (:class:`AutoGain`, docs/derivation.md "Γ auto") each robot
+also keeps, from its own regressor, the running means ``S = E_μ[a aᵀ]`` and
+``g_j = E_μ[ρ_jᵀ K_Z⁻¹ ρ_j]`` (forgetting rate ``μ``), and its ``Γ`` is computed
+from them at the first instant adaptation is on and then held constant, so the
+Lyapunov function (29) of the paper applies unchanged from that instant on.
+
 Robot ``i``'s inputs are its own ``ν_i``, ``φ_i`` and the relative positions
 and velocities of its incident edges (through ``s_i``, ``ṡ_i``), nothing else.
 """
@@ -26,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-__all__ = ["Controller", "ControllerState", "ControlOutput", "error_variables"]
+__all__ = ["AutoGain", "Controller", "ControllerState", "ControlOutput", "error_variables"]
 
 
 def _matvec(At: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -84,14 +90,127 @@ def _gradient(out: ControlOutput) -> np.ndarray:
 
 @dataclass
 class ControllerState:
-    """Dynamic states of the controller of a group: ``η, ζ (n, m)``, ``ξ̂ (n, p)``."""
+    """Dynamic states of the controller of a group: ``η, ζ (n, m)``, ``ξ̂ (n, p)``.
+
+    With ``Gamma: auto`` also ``S (n, m, m)`` (running mean of ``a aᵀ``),
+    ``g (n, p)`` (running mean of ``ρ_jᵀ K_Z⁻¹ ρ_j``) and, once adaptation has
+    been switched on, the frozen gain ``gain (n, p, p)``; all ``None`` otherwise.
+    """
 
     eta: np.ndarray
     zeta: np.ndarray
     xi_hat: np.ndarray
+    S: np.ndarray | None = None
+    g: np.ndarray | None = None
+    gain: np.ndarray | None = None
 
     def copy(self) -> ControllerState:
-        return ControllerState(self.eta.copy(), self.zeta.copy(), self.xi_hat.copy())
+        def cp(x):
+            return None if x is None else x.copy()
+
+        return ControllerState(
+            self.eta.copy(),
+            self.zeta.copy(),
+            self.xi_hat.copy(),
+            cp(self.S),
+            cp(self.g),
+            cp(self.gain),
+        )
+
+
+@dataclass(frozen=True)
+class AutoGain:
+    """Constants of the automatic gain of one robot (docs/derivation.md, "Γ auto").
+
+    ``a_cols``: the parameters whose regressor columns are ``Cₐ[j] a`` only (the
+    ``R(σ) - R(0)`` part of (P)); ``b_cols``: the others (``δ``, ``R(σ)δ``), whose
+    columns ``C_b[j] b + c_F[j] F₁`` vanish with ``Z`` and ``V̇``.
+    ``W[j][k][q][r] = (Cₐ[j]ᵀ K_Z⁻¹ Cₐ[k])_{qr}`` so that
+    ``E[ρ_jᵀ K_Z⁻¹ ρ_k] = Σ_qr W[j][k][q][r] S_qr`` on the a-block.
+    ``S0 = ½ T⁰ T⁰ᵀ``: ``E[a aᵀ]`` of the nominal model for unit amplitudes, the
+    prior of ``S`` (``a ≈ -θ = -T w``).
+    """
+
+    a_cols: tuple[int, ...]
+    b_cols: tuple[int, ...]
+    W: list  # (p_a, p_a, m, m) nested lists
+    Kinv: tuple[float, float, float]  # (K⁻¹₀₀, K⁻¹₀₁ + K⁻¹₁₀, K⁻¹₁₁)
+    S0: np.ndarray  # (m, m)
+    c: float = 10.0  # 1/s: total a-block rate, shared by its p_a directions
+    eps: float = 1e-6  # relative regularization of the a-block Gram
+    c_b: float = 0.1  # 1/s: b-block rate relative to its energy at the switch
+    mu: float = 0.5  # 1/s: forgetting rate of S and g
+
+    @staticmethod
+    def build(Ca, Cb, cF, K_Z, T0) -> AutoGain:
+        """From the regressor tensors ``Ca, Cb (p, 2, m)``, ``cF (p,)``, ``K_Z`` and ``T⁰``."""
+        Ca, Cb, cF = np.asarray(Ca), np.asarray(Cb), np.asarray(cF)
+        p = cF.shape[0]
+        a_cols = tuple(j for j in range(p) if not Cb[j].any() and cF[j] == 0.0)
+        b_cols = tuple(j for j in range(p) if j not in a_cols)
+        if any(Ca[j].any() for j in b_cols):
+            raise ValueError("Gamma auto needs each regressor column to use a or (b, F1) only")
+        Kinv = np.linalg.inv(K_Z)
+        W = [[(Ca[j].T @ Kinv @ Ca[k]).tolist() for k in a_cols] for j in a_cols]
+        return AutoGain(
+            a_cols=a_cols,
+            b_cols=b_cols,
+            W=W,
+            Kinv=(float(Kinv[0, 0]), float(Kinv[0, 1] + Kinv[1, 0]), float(Kinv[1, 1])),
+            S0=0.5 * (T0 @ T0.T),
+        )
+
+    def gain(self, S, g) -> list[list[float]]:
+        """``Γ`` (p × p, nested lists) from ``S`` (m × m) and ``g`` (p,), on Python floats.
+
+        a-block: ``(c/p_a) (G + ε tr(G)/p_a I)⁻¹`` with ``G_jk = Σ W_jkqr S_qr``;
+        b-block: ``c_b / g_j`` on the diagonal; zero coupling between the blocks.
+        Both the batched code and :class:`~.kernel.RobotKernel` call this, so the
+        frozen gain is the same bits in every mode.
+        """
+        a, b = self.a_cols, self.b_cols
+        pa, m = len(a), len(S)
+        p = len(a) + len(b)
+        G = []
+        for j in range(pa):
+            row = []
+            for k in range(pa):
+                Wjk = self.W[j][k]
+                acc = 0.0
+                for q in range(m):
+                    for r in range(m):
+                        acc = acc + Wjk[q][r] * S[q][r]
+                row.append(acc)
+            G.append(row)
+        reg = self.eps * sum(G[j][j] for j in range(pa)) / pa
+        for j in range(pa):
+            G[j][j] = G[j][j] + reg
+        Ginv = _spd_inverse(G)
+        out = [[0.0] * p for _ in range(p)]
+        scale = self.c / pa
+        for x, j in enumerate(a):
+            for y, k in enumerate(a):
+                out[j][k] = scale * (0.5 * (Ginv[x][y] + Ginv[y][x]))
+        for j in b:
+            out[j][j] = self.c_b / g[j]
+        return out
+
+
+def _spd_inverse(A: list[list[float]]) -> list[list[float]]:
+    """Inverse of a symmetric positive definite matrix by Gauss-Jordan (no pivoting)."""
+    n = len(A)
+    M = [list(row) + [1.0 if i == j else 0.0 for j in range(n)] for i, row in enumerate(A)]
+    for c in range(n):
+        piv = M[c][c]
+        if not piv > 0.0:
+            raise ValueError("Gamma auto: the excitation Gram is not positive definite")
+        M[c] = [x / piv for x in M[c]]
+        for r in range(n):
+            if r != c:
+                f = M[r][c]
+                if f != 0.0:
+                    M[r] = [x - f * y for x, y in zip(M[r], M[c])]
+    return [row[n:] for row in M]
 
 
 @dataclass
@@ -105,6 +224,8 @@ class ControlOutput:
     rho: np.ndarray  # (n, 2, p), a view of the (n, p, 2) array that is computed
     eta_input: np.ndarray  # N ū + P₀(Z)
     zeta_input: np.ndarray  # P₁(V̇, Z)
+    a: np.ndarray | None = None  # N M⁰ Z - η (n, m), kept for Gamma auto
+    energy: np.ndarray | None = None  # ρ_jᵀ K_Z⁻¹ ρ_j (n, p), Gamma auto only
 
 
 class Controller:
@@ -118,13 +239,14 @@ class Controller:
     lambda_z : scalar gain ``λ_z > 0`` of ``A(φ)``.
     H, N : ``(n, m, m)``, ``(n, m, 2)`` internal model (A0-A2).
     K_Z : ``(n, 2, 2)`` positive definite.
-    Gamma : ``(n, p, p)`` positive definite adaptation gain.
+    Gamma : ``(n, p, p)`` positive definite adaptation gain, or ``None`` with ``auto``.
+    auto : one :class:`AutoGain` per robot (``Gamma: auto``), or ``None``.
     R0 : ``(n, 2, m)`` ``Ψ_i (T_i⁰)⁻¹``.
     Ca, Cb : ``(n, p, 2, m)``, cF : ``(n, p)`` regressor tensors of the
     parametrization (:mod:`.parametrization`).
     """
 
-    def __init__(self, *, M0, kappa, d_ac, lambda_z, H, N, K_Z, Gamma, R0, Ca, Cb, cF):
+    def __init__(self, *, M0, kappa, d_ac, lambda_z, H, N, K_Z, Gamma, R0, Ca, Cb, cF, auto=None):
         self.M0 = np.asarray(M0, float)
         self.kappa = np.asarray(kappa, float)
         self.d_ac = np.asarray(d_ac, float)
@@ -132,11 +254,19 @@ class Controller:
         self.H = np.asarray(H, float)
         self.N = np.asarray(N, float)
         self.K_Z = np.asarray(K_Z, float)
-        self.Gamma = np.asarray(Gamma, float)
         self.R0 = np.asarray(R0, float)
         n, m = self.H.shape[:2]
         p = np.asarray(cF).shape[1]
         self.n, self.m, self.p = n, m, p
+        self.auto: list[AutoGain] | None = None if auto is None else list(auto)
+        if self.auto is not None:
+            self.Gamma = None
+            # (n, p, 3) factors of ρ_jᵀ K⁻¹ ρ_j = k₀ r₀² + k₁ r₀ r₁ + k₂ r₁²
+            self._Kinv = np.array([ag.Kinv for ag in self.auto])[:, None, :]
+            self._S0 = np.stack([ag.S0 for ag in self.auto])
+            self._mu = np.array([ag.mu for ag in self.auto])
+        else:
+            self.Gamma = np.asarray(Gamma, float)
         self.m1 = np.stack((np.ones(n), self.kappa), axis=1)  # M¹(s) = s * m1
         self._ev_scale = (self.lambda_z / self.M0) * np.stack((np.ones(n), self.d_ac), axis=1)
         self.NM0 = self.N * self.M0[:, None, :]
@@ -170,19 +300,23 @@ class Controller:
         self._WZt = _transposed(self._WZ)
         self._Wabt = _transposed(self._Wab)
         self._Wint = _transposed(self._Win)
-        self._Gammat = _transposed(self.Gamma)
+        self._Gammat = None if self.Gamma is None else _transposed(self.Gamma)
         self._disc: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._disc_t: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
     # ------------------------------------------------------------------ state
     def initial_state(self, eta=None, zeta=None, xi_hat=None) -> ControllerState:
         z = np.zeros((self.n, self.m))
+        auto = self.auto is not None
         return ControllerState(
             eta=z.copy() if eta is None else np.array(eta, float).reshape(self.n, self.m),
             zeta=z.copy() if zeta is None else np.array(zeta, float).reshape(self.n, self.m),
             xi_hat=np.zeros((self.n, self.p))
             if xi_hat is None
             else np.array(xi_hat, float).reshape(self.n, self.p),
+            # the prior of S; g starts at zero (its first samples set the scale)
+            S=self._S0.copy() if auto else None,
+            g=np.zeros((self.n, self.p)) if auto else None,
         )
 
     # ----------------------------------------------------------------- output
@@ -208,7 +342,37 @@ class Controller:
         eta_input = inputs[:, :m] - WZ[:, 2 * m + 2 : 3 * m + 2]
         zeta_input = WZ[:, 3 * m + 2 :] + inputs[:, m:]
         rho = np.swapaxes(rho_t, 1, 2)
-        return ControlOutput(u, ubar, Z, Vdot, rho, eta_input, zeta_input)
+        if self.auto is None:
+            return ControlOutput(u, ubar, Z, Vdot, rho, eta_input, zeta_input)
+        r0, r1 = rho_t[:, :, 0], rho_t[:, :, 1]
+        k = self._Kinv
+        energy = (k[:, :, 0] * r0) * r0 + (k[:, :, 1] * r0) * r1 + (k[:, :, 2] * r1) * r1
+        return ControlOutput(u, ubar, Z, Vdot, rho, eta_input, zeta_input, a, energy)
+
+    # ----------------------------------------------------------- Gamma auto
+    def frozen(self, state: ControllerState) -> ControllerState:
+        """``state`` with its gain fixed from ``S``, ``g`` (:meth:`AutoGain.gain`), once."""
+        if self.auto is None or state.gain is not None:
+            return state
+        gain = np.array(
+            [ag.gain(state.S[i].tolist(), state.g[i].tolist()) for i, ag in enumerate(self.auto)]
+        )
+        new = state.copy()
+        new.gain = gain
+        return new
+
+    def _gain_t(self, state: ControllerState) -> np.ndarray:
+        if self.auto is None:
+            return self._Gammat
+        return _transposed(state.gain)
+
+    def _excitation_rate(self, state: ControllerState, out: ControlOutput):
+        """``μ (a aᵀ - S)``, ``μ (ρ_jᵀK⁻¹ρ_j - g)`` (the running means' right-hand sides)."""
+        a = out.a
+        mu = self._mu
+        dS = mu[:, None, None] * (a[:, :, None] * a[:, None, :] - state.S)
+        dg = mu[:, None] * (out.energy - state.g)
+        return dS, dg
 
     # -------------------------------------------------------------- dynamics
     def derivative(
@@ -219,10 +383,13 @@ class Controller:
         eta_dot = Hx[:, :, 0] + out.eta_input
         zeta_dot = Hx[:, :, 1] + out.zeta_input
         if adaptation:
-            xi_dot = _matvec(self._Gammat, _gradient(out))
+            xi_dot = _matvec(self._gain_t(state), _gradient(out))
         else:
             xi_dot = np.zeros_like(state.xi_hat)
-        return ControllerState(eta_dot, zeta_dot, xi_dot)
+        if self.auto is None:
+            return ControllerState(eta_dot, zeta_dot, xi_dot)
+        dS, dg = self._excitation_rate(state, out)
+        return ControllerState(eta_dot, zeta_dot, xi_dot, dS, dg)
 
     def discretization(self, h: float) -> tuple[np.ndarray, np.ndarray]:
         """ZOH-exact ``(Ad, Bd)`` with ``Ad = e^{Hh}``, ``Bd = ∫₀ʰ e^{Hs} ds``."""
@@ -252,13 +419,21 @@ class Controller:
 
         ``η`` and ``ζ`` use the exact zero-order-hold discretization of their
         linear dynamics with the inputs held over the sample; ``ξ̂`` an explicit
-        Euler step of ``ξ̂̇ = Γ ρᵀ Z`` (only while adaptation is on).
+        Euler step of ``ξ̂̇ = Γ ρᵀ Z`` (only while adaptation is on).  With
+        ``Gamma: auto`` the gain is frozen at the first sample with adaptation on,
+        and ``S``, ``g`` advance by explicit Euler steps of their running means
+        (after the gain has been taken from them).
         """
         Adt, Bdt = self._discretization_t(h)
         eta = _matvec(Adt, state.eta) + _matvec(Bdt, out.eta_input)
         zeta = _matvec(Adt, state.zeta) + _matvec(Bdt, out.zeta_input)
         if adaptation:
-            xi_hat = state.xi_hat + h * _matvec(self._Gammat, _gradient(out))
+            if self.auto is not None:
+                state = self.frozen(state)
+            xi_hat = state.xi_hat + h * _matvec(self._gain_t(state), _gradient(out))
         else:
             xi_hat = state.xi_hat
-        return ControllerState(eta, zeta, xi_hat)
+        if self.auto is None:
+            return ControllerState(eta, zeta, xi_hat)
+        dS, dg = self._excitation_rate(state, out)
+        return ControllerState(eta, zeta, xi_hat, state.S + h * dS, state.g + h * dg, state.gain)

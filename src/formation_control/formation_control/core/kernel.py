@@ -60,11 +60,18 @@ def _matvec(At: list[list[float]], x: Vec) -> list[float]:
 
 @dataclass
 class KernelState:
-    """Controller states of one robot: ``eta, zeta (m,)``, ``xi_hat (p,)`` as lists."""
+    """Controller states of one robot: ``eta, zeta (m,)``, ``xi_hat (p,)`` as lists.
+
+    With ``Gamma: auto`` also ``S`` (m lists of m), ``g (p,)`` and, once frozen,
+    ``gain`` (p lists of p); ``None`` otherwise (``ControllerState``'s fields).
+    """
 
     eta: list[float]
     zeta: list[float]
     xi_hat: list[float]
+    S: list[list[float]] | None = None
+    g: list[float] | None = None
+    gain: list[list[float]] | None = None
 
 
 @dataclass
@@ -76,6 +83,8 @@ class KernelOutput:
     rho_t: list[list[float]]  # ρᵀ: p rows (ρ[0, j], ρ[1, j])
     eta_input: list[float]
     zeta_input: list[float]
+    a: list[float] | None = None
+    energy: list[float] | None = None
 
 
 class RobotKernel:
@@ -96,14 +105,26 @@ class RobotKernel:
         self._WZt = c._WZt[0].tolist()
         self._Wabt = c._Wabt[0].tolist()
         self._Wint = c._Wint[0].tolist()
-        self._Gammat = c._Gammat[0].tolist()
+        self._Gammat = None if c._Gammat is None else c._Gammat[0].tolist()
+        self._auto = None if c.auto is None else c.auto[0]
         self._disc: dict[float, tuple[list, list]] = {}
 
     # -------------------------------------------------------------- initial data
     @staticmethod
     def state_of(state) -> KernelState:
         """A :class:`KernelState` from a group's ``ControllerState`` (row 0)."""
-        return KernelState(state.eta[0].tolist(), state.zeta[0].tolist(), state.xi_hat[0].tolist())
+
+        def row(x):
+            return None if x is None else x[0].tolist()
+
+        return KernelState(
+            state.eta[0].tolist(),
+            state.zeta[0].tolist(),
+            state.xi_hat[0].tolist(),
+            row(state.S),
+            row(state.g),
+            row(state.gain),
+        )
 
     # --------------------------------------------------------------------- plant
     def front_point(self, q: Vec) -> tuple[float, float]:
@@ -178,7 +199,12 @@ class RobotKernel:
         inputs = _matvec(self._Wint, ubar + Vdot)
         eta_input = [x - w for x, w in zip(inputs[:m], WZ[2 * m + 2 : 3 * m + 2])]
         zeta_input = [w + x for w, x in zip(WZ[3 * m + 2 :], inputs[m:])]
-        return KernelOutput(u, Z, rho_t, eta_input, zeta_input)
+        ag = self._auto
+        if ag is None:
+            return KernelOutput(u, Z, rho_t, eta_input, zeta_input)
+        k0, k1, k2 = ag.Kinv
+        energy = [(k0 * r0) * r0 + (k1 * r0) * r1 + (k2 * r1) * r1 for r0, r1 in rho_t]
+        return KernelOutput(u, Z, rho_t, eta_input, zeta_input, a, energy)
 
     def update(
         self, state: KernelState, out: KernelOutput, h: float, adaptation: bool
@@ -187,14 +213,24 @@ class RobotKernel:
         Adt, Bdt = self._discretization(h)
         eta = [x + y for x, y in zip(_matvec(Adt, state.eta), _matvec(Bdt, out.eta_input))]
         zeta = [x + y for x, y in zip(_matvec(Adt, state.zeta), _matvec(Bdt, out.zeta_input))]
+        ag = self._auto
+        gain = None if ag is None else state.gain
         if adaptation:
+            if ag is not None and gain is None:
+                gain = ag.gain(state.S, state.g)  # frozen from here on
             Z0, Z1 = out.Z
             grad = [r[0] * Z0 + r[1] * Z1 for r in out.rho_t]
-            step = _matvec(self._Gammat, grad)
+            step = _matvec(self._Gammat if ag is None else gain, grad)
             xi_hat = [x + h * g for x, g in zip(state.xi_hat, step)]
         else:
             xi_hat = state.xi_hat
-        return KernelState(eta, zeta, xi_hat)
+        if ag is None:
+            return KernelState(eta, zeta, xi_hat)
+        # running means (Controller._excitation_rate), one explicit Euler step
+        mu, a = ag.mu, out.a
+        S = [[s + h * (mu * (aq * ar - s)) for ar, s in zip(a, row)] for aq, row in zip(a, state.S)]
+        g = [x + h * (mu * (e - x)) for e, x in zip(out.energy, state.g)]
+        return KernelState(eta, zeta, xi_hat, S, g, gain)
 
     def _discretization(self, h: float) -> tuple[list, list]:
         if h not in self._disc:

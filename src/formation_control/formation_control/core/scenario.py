@@ -52,7 +52,7 @@ class RobotSpec:
     H: np.ndarray  # (m, m)
     N: np.ndarray  # (m, 2)
     K_Z: np.ndarray  # (2, 2)
-    Gamma: np.ndarray  # (p, p)
+    Gamma: np.ndarray | None  # (p, p); None: Gamma auto (core/controller.AutoGain)
     eta0: np.ndarray
     zeta0: np.ndarray
     xi_hat0: np.ndarray
@@ -252,6 +252,21 @@ TOP_KEYS = {
 }
 
 
+def _gamma(value: Any, gk: str, p: int, parametrization: str) -> np.ndarray:
+    """An explicit ``gains.Gamma``: p diagonal entries or a p×p positive definite matrix."""
+    G_raw = _array(value, f"{gk}.Gamma")
+    if G_raw.ndim == 1:
+        if G_raw.shape != (p,):
+            raise ScenarioError(
+                f"{gk}.Gamma: expected {p} diagonal entries for parametrization "
+                f"'{parametrization}' (got {G_raw.shape[0]})"
+            )
+        G_raw = np.diag(G_raw)
+    elif G_raw.shape != (p, p):
+        raise ScenarioError(f"{gk}.Gamma: expected shape ({p},) or ({p}, {p}) (got {G_raw.shape})")
+    return _pos_def(G_raw, f"{gk}.Gamma")
+
+
 def _robot(raw: dict, idx: int, parametrization: str) -> RobotSpec:
     key = f"robots[{idx}]"
     _check_keys(
@@ -318,7 +333,7 @@ def _robot(raw: dict, idx: int, parametrization: str) -> RobotSpec:
 
     gains = raw["gains"]
     gk = f"{key}.gains"
-    _check_keys(gains, GAIN_KEYS, gk, {"Gamma"})
+    _check_keys(gains, GAIN_KEYS, gk)
     M0 = np.diag([mass, inertia])
     if ("K_Z" in gains) == ("K_Z_nominal_mass_multiple" in gains):
         raise ScenarioError(f"{gk}: give exactly one of K_Z or K_Z_nominal_mass_multiple")
@@ -330,17 +345,8 @@ def _robot(raw: dict, idx: int, parametrization: str) -> RobotSpec:
             f"{gk}.K_Z_nominal_mass_multiple",
         )
         K_Z = c * M0
-    G_raw = _array(gains["Gamma"], f"{gk}.Gamma")
-    if G_raw.ndim == 1:
-        if G_raw.shape != (p,):
-            raise ScenarioError(
-                f"{gk}.Gamma: expected {p} diagonal entries for parametrization "
-                f"'{parametrization}' (got {G_raw.shape[0]})"
-            )
-        G_raw = np.diag(G_raw)
-    elif G_raw.shape != (p, p):
-        raise ScenarioError(f"{gk}.Gamma: expected shape ({p},) or ({p}, {p}) (got {G_raw.shape})")
-    Gamma = _pos_def(G_raw, f"{gk}.Gamma")
+    G_spec = gains.get("Gamma", "auto")  # absent means auto (docs/derivation.md, "Γ auto")
+    Gamma = None if G_spec == "auto" else _gamma(G_spec, gk, p, parametrization)
 
     init = raw.get("initial_state", {}) or {}
     nk = f"{key}.initial_state"

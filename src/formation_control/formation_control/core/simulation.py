@@ -22,8 +22,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from . import model
-from .controller import Controller, ControllerState, error_variables
-from .exosystem import phi_matrix, transition
+from .controller import AutoGain, Controller, ControllerState, error_variables
+from .exosystem import phi_matrix, sylvester_T, transition
 from .scenario import Scenario
 
 _METHOD = "DOP853"  # adaptive Runge-Kutta 8(5,3); fewest right-hand sides here
@@ -70,6 +70,17 @@ class RobotGroup:
             flag: st([s.true_frequencies(flag) for s in specs]) for flag in (False, True)
         }
         params = [s.parametrization for s in specs]
+        self.auto = specs[0].Gamma is None
+        if any((s.Gamma is None) != self.auto for s in specs):
+            raise ValueError("a group mixes Gamma auto and explicit Gamma")
+        auto = None
+        if self.auto:
+            auto = [
+                AutoGain.build(
+                    pz.Ca, pz.Cb, pz.cF, s.K_Z, sylvester_T(s.H, s.N, s.Psi, self.Phi[False][a])
+                )
+                for a, (s, pz) in enumerate(zip(specs, params))
+            ]
         self.controller = Controller(
             M0=self.M0,
             kappa=np.array([s.inertia_ratio for s in specs]),
@@ -78,11 +89,12 @@ class RobotGroup:
             H=st([s.H for s in specs]),
             N=st([s.N for s in specs]),
             K_Z=st([s.K_Z for s in specs]),
-            Gamma=st([s.Gamma for s in specs]),
+            Gamma=None if self.auto else st([s.Gamma for s in specs]),
             R0=st([pz.R0 for pz in params]),
             Ca=st([pz.Ca for pz in params]),
             Cb=st([pz.Cb for pz in params]),
             cF=st([pz.cF for pz in params]),
+            auto=auto,
         )
         self._E: dict[tuple[bool, float], np.ndarray] = {}
 
@@ -194,7 +206,7 @@ def fleet_norms(scenario: Scenario, q, nu, u, d) -> dict[str, np.ndarray]:
 def _groups(scenario: Scenario) -> list[RobotGroup]:
     keys: dict[tuple[int, int], list[int]] = {}
     for i, r in enumerate(scenario.robots):
-        keys.setdefault((r.dim, r.parametrization.size), []).append(i)
+        keys.setdefault((r.dim, r.parametrization.size, r.Gamma is None), []).append(i)
     return [RobotGroup(scenario, idx) for idx in keys.values()]
 
 
@@ -413,10 +425,13 @@ def simulate_continuous(
     groups = _groups(scenario)
     n_rob = scenario.n_robots
     d_ac = np.array([r.d_ac for r in scenario.robots])
-    # state layout: q (N*3) | nu (N*2) | per group: w, eta, zeta, xi (n*m, n*m, n*m, n*p)
+    # state layout: q (N*3) | nu (N*2) | per group: w, eta, zeta, xi, S, g
+    # (n*m, n*m, n*m, n*p, and with Gamma auto n*m*m, n*p; else empty)
+    W = 6  # slots per group
     sizes = [3 * n_rob, 2 * n_rob]
     for g in groups:
-        sizes += [g.n * g.m, g.n * g.m, g.n * g.m, g.n * g.p]
+        extra = [g.n * g.m * g.m, g.n * g.p] if g.auto else [0, 0]
+        sizes += [g.n * g.m, g.n * g.m, g.n * g.m, g.n * g.p] + extra
     offs = np.concatenate([[0], np.cumsum(sizes)])
     sl = [slice(int(offs[i]), int(offs[i + 1])) for i in range(len(sizes))]
 
@@ -426,11 +441,15 @@ def simulate_continuous(
     for j, g in enumerate(groups):
         q0[g.indices], nu0[g.indices] = g.initial_plant()
         st = g.initial_controller()
-        base = 2 + 4 * j
+        base = 2 + W * j
         y0[sl[base]] = g.initial_exosystem().ravel()
         y0[sl[base + 1]] = st.eta.ravel()
         y0[sl[base + 2]] = st.zeta.ravel()
         y0[sl[base + 3]] = st.xi_hat.ravel()
+        if g.auto:
+            y0[sl[base + 4]] = st.S.ravel()
+            y0[sl[base + 5]] = st.g.ravel()
+    gains: list[np.ndarray | None] = [None] * len(groups)  # frozen Gamma auto, per group
     y0[sl[0]] = q0.ravel()
     y0[sl[1]] = nu0.ravel()
 
@@ -439,7 +458,8 @@ def simulate_continuous(
         nu = y[sl[1]].reshape(n_rob, 2)
         parts = []
         for j, g in enumerate(groups):
-            b = 2 + 4 * j
+            b = 2 + W * j
+            auto = g.auto
             parts.append(
                 (
                     y[sl[b]].reshape(g.n, g.m),
@@ -447,6 +467,9 @@ def simulate_continuous(
                         y[sl[b + 1]].reshape(g.n, g.m),
                         y[sl[b + 2]].reshape(g.n, g.m),
                         y[sl[b + 3]].reshape(g.n, g.p),
+                        y[sl[b + 4]].reshape(g.n, g.m, g.m) if auto else None,
+                        y[sl[b + 5]].reshape(g.n, g.p) if auto else None,
+                        gains[j],
                     ),
                 )
             )
@@ -492,12 +515,15 @@ def simulate_continuous(
             dy[sl[0]] = qd.ravel()
             dy[sl[1]] = nud.ravel()
             for j, (g, (w, st), out) in enumerate(zip(groups, parts, outs, strict=True)):
-                b = 2 + 4 * j
+                b = 2 + W * j
                 dy[sl[b]] = (g.Phi[mism] @ w[:, :, None]).ravel()
                 der = g.controller.derivative(st, out, adapt)
                 dy[sl[b + 1]] = der.eta.ravel()
                 dy[sl[b + 2]] = der.zeta.ravel()
                 dy[sl[b + 3]] = der.xi_hat.ravel()
+                if g.auto:
+                    dy[sl[b + 4]] = der.S.ravel()
+                    dy[sl[b + 5]] = der.g.ravel()
             if progress is not None:
                 progress(t)
             return dy
@@ -519,6 +545,10 @@ def simulate_continuous(
         te = t_log[mask]
         if te.size == 0 or te[-1] < b - 1e-12:
             te = np.append(te, b)
+        if adapt:  # Gamma auto: the gain is fixed from S, g when adaptation starts
+            for j, (_, st) in enumerate(unpack(y)[2]):
+                if groups[j].auto and gains[j] is None:
+                    gains[j] = groups[j].controller.frozen(st).gain
         sol = solve_ivp(
             rhs_factory(mism, adapt),
             (a, b),
