@@ -27,6 +27,7 @@ and velocities of its incident edges (through ``s_i``, ``ṡ_i``), nothing else.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,7 +137,7 @@ class AutoGain:
     W: list  # (p_a, p_a, m, m) nested lists
     Kinv: tuple[float, float, float]  # (K⁻¹₀₀, K⁻¹₀₁ + K⁻¹₁₀, K⁻¹₁₁)
     S0: np.ndarray  # (m, m)
-    c: float = 10.0  # 1/s: total a-block rate, shared by its p_a directions
+    c: float = 10.0  # 1/s: a-block rate scale; each of the p_a directions gets c/√p_a
     eps: float = 1e-6  # relative regularization of the a-block Gram
     c_b: float = 0.1  # 1/s: b-block rate relative to its energy at the switch
     mu: float = 0.5  # 1/s: forgetting rate of S and g
@@ -163,8 +164,9 @@ class AutoGain:
     def gain(self, S, g) -> list[list[float]]:
         """``Γ`` (p × p, nested lists) from ``S`` (m × m) and ``g`` (p,), on Python floats.
 
-        a-block: ``(c/p_a) (G + ε tr(G)/p_a I)⁻¹`` with ``G_jk = Σ W_jkqr S_qr``;
+        a-block: ``(c/√p_a) (G + ε tr(G)/p_a I)⁻¹`` with ``G_jk = Σ W_jkqr S_qr``;
         b-block: ``c_b / g_j`` on the diagonal; zero coupling between the blocks.
+        The result is symmetric to the bit and positive definite (``S ≻ 0``, ``g_j > 0``).
         Both the batched code and :class:`~.kernel.RobotKernel` call this, so the
         frozen gain is the same bits in every mode.
         """
@@ -187,12 +189,13 @@ class AutoGain:
             G[j][j] = G[j][j] + reg
         Ginv = _spd_inverse(G)
         out = [[0.0] * p for _ in range(p)]
-        scale = self.c / pa
+        scale = self.c / math.sqrt(pa)
         for x, j in enumerate(a):
             for y, k in enumerate(a):
                 out[j][k] = scale * (0.5 * (Ginv[x][y] + Ginv[y][x]))
         for j in b:
-            out[j][j] = self.c_b / g[j]
+            # g_j = 0 only if column j was never excited; fall back to the a-block scale
+            out[j][j] = self.c_b / (g[j] if g[j] > 0.0 else reg)
         return out
 
 

@@ -137,10 +137,27 @@ def _formation_gain(B: np.ndarray, fleet) -> float | None:
     the fastest mode ``λ_z λ_max(L) max_i(...)`` would exceed 60 1/s (then redraw)."""
     lam = np.linalg.eigvalsh(B @ B.T)
     factors = [x for m, i, d in fleet for x in (1.0 / m, d * d / i)]
-    lambda_z = round(1.5 / (lam[1] * min(factors)), 2)
+    lambda_z = round(float(1.5 / (lam[1] * min(factors))), 2)
     if lambda_z * lam[-1] * max(factors) > 60.0:
         return None
     return lambda_z
+
+
+def _initial_offsets(rng: np.random.Generator, B: np.ndarray, fleet, lambda_z: float):
+    """Front-point offsets from the formation (up to 1.5 m) and headings, the offsets scaled
+    down so that the initial reference ``V = -λ_z (M⁰)⁻¹ G(φ) s`` (15)-(16) stays below
+    5 m/s and 20 rad/s: the 1 kHz sampled scheme follows that transient."""
+    n = B.shape[0]
+    offsets = rng.uniform(-1.5, 1.5, size=(n, 2))
+    headings = rng.uniform(-math.pi, math.pi, size=n)
+    s = (B @ B.T) @ offsets
+    worst = 0.0
+    for i, (mass, inertia, d_ac) in enumerate(fleet):
+        c, sn = math.cos(headings[i]), math.sin(headings[i])
+        v_f = lambda_z / mass * (c * s[i, 0] + sn * s[i, 1])
+        v_a = lambda_z * d_ac / inertia * (c * s[i, 1] - sn * s[i, 0])
+        worst = max(worst, abs(v_f) / 5.0, abs(v_a) / 20.0)
+    return offsets / max(1.0, worst), headings
 
 
 def generate_scenario(seed: int) -> dict[str, Any]:
@@ -161,6 +178,7 @@ def generate_scenario(seed: int) -> dict[str, Any]:
         lambda_z = _formation_gain(B, fleet)
         if lambda_z is not None:
             break
+    offsets, headings = _initial_offsets(rng, B, fleet, lambda_z)
     robots = []
     for i, (mass, inertia, d_ac) in enumerate(fleet):
         delta = round(float(mass * rng.uniform(-0.25, 0.5)), 3)
@@ -172,10 +190,9 @@ def generate_scenario(seed: int) -> dict[str, Any]:
         amp = rng.uniform(0.5, 1.5, size=k)
         phase = rng.uniform(-math.pi, math.pi, size=k)
         w0 = np.ravel(np.column_stack((amp * np.cos(phase), amp * np.sin(phase))))
-        offset = rng.uniform(-1.5, 1.5, size=2)
-        heading = float(rng.uniform(-math.pi, math.pi))
+        heading = float(headings[i])
         # the front point starts near its place in the formation
-        xa = r_star[i] + offset - d_ac * np.array([math.cos(heading), math.sin(heading)])
+        xa = r_star[i] + offsets[i] - d_ac * np.array([math.cos(heading), math.sin(heading)])
         robots.append(
             {
                 "name": f"robot_{i + 1}",

@@ -1,0 +1,43 @@
+#!/usr/bin/env python3
+"""Write a random valid scenario (core/generator.py) to a YAML file, or to stdout.
+
+Usage: python scripts/generate_scenario.py --seed S [--out FILE]
+The scenario has ``Gamma: auto`` (no Γ in the file) and the paper's schedule;
+run it with ``formation_sim --scenario FILE --out DIR``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seed", type=int, required=True, help="integer seed (same seed, same file)")
+    ap.add_argument("--out", default="-", help="output file (default: stdout)")
+    args = ap.parse_args(argv)
+    from formation_control.core.generator import generate_scenario, scenario_yaml
+    from formation_control.core.scenario import ScenarioError, parse_scenario
+
+    doc = generate_scenario(args.seed)
+    try:
+        parse_scenario(doc, f"generated_{args.seed}")  # never write an invalid file
+    except ScenarioError as err:  # pragma: no cover - the generator checks A0-A2 itself
+        print(f"generate_scenario: error: seed {args.seed}: {err}", file=sys.stderr)
+        return 1
+    text = scenario_yaml(doc)
+    if args.out == "-":
+        sys.stdout.write(text)
+        return 0
+    try:
+        with open(args.out, "w") as fh:
+            fh.write(text)
+    except OSError as err:
+        print(f"generate_scenario: error: cannot write {args.out}: {err.strerror}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

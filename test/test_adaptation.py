@@ -1,0 +1,111 @@
+"""Issue #12: generated scenarios (core/generator.py) and ``Gamma: auto`` (docs/derivation.md).
+
+The generator's output is valid in the scenario schema for every seed tried, the
+same seed gives the same document, and the YAML it writes loads back to it.
+``Gamma`` absent means ``auto``; the frozen gain is symmetric positive definite.
+On the regression seeds with one harmonic the continuous closed loop recovers as
+the issue asks (below 1 % of the 21.9 s error within 10 s of the switch, 10³
+below it at 40 s, no growth after 30 s) and the 1 kHz sampled loop returns to
+within twice its pre-mismatch floor.  (Multi-harmonic fleets do not meet the
+continuous criteria yet: docs/reproduction.md, "Adaptation on generated scenarios".)
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import yaml
+
+from formation_control.core.generator import (
+    GRAPH_KINDS,
+    generate_scenario,
+    scenario_yaml,
+)
+from formation_control.core.scenario import ScenarioError, parse_scenario
+from formation_control.core.simulation import RobotGroup, fleet_norms, simulate
+
+SEEDS = range(30)
+
+
+def test_generated_scenarios_are_valid_deterministic_and_round_trip():
+    kinds = set()
+    ks = set()
+    for seed in SEEDS:
+        doc = generate_scenario(seed)
+        assert doc == generate_scenario(seed)
+        assert yaml.safe_load(scenario_yaml(doc)) == doc
+        sc = parse_scenario(doc, f"generated_{seed}")  # A0-A2, reachable z*, ... checked
+        assert 3 <= sc.n_robots <= 10
+        assert all(r.Gamma is None for r in sc.robots)  # Gamma auto
+        masses = {r.mass for r in sc.robots}
+        assert len(masses) > sc.n_robots // 2  # heterogeneous
+        kinds.add(doc["description"].split(" graph")[0].split()[-1])
+        ks.add(len(sc.robots[0].frequencies))
+    assert kinds == set(GRAPH_KINDS)
+    assert ks == {1, 2, 3}
+
+
+def test_gamma_absent_or_auto_and_bad_value():
+    doc = generate_scenario(11)
+    explicit = copy.deepcopy(doc)
+    explicit["robots"][0]["gains"]["Gamma"] = [1.0] * 9
+    sc = parse_scenario(explicit)
+    assert sc.robots[0].Gamma is not None and sc.robots[1].Gamma is None
+    auto = copy.deepcopy(doc)
+    auto["robots"][0]["gains"]["Gamma"] = "auto"
+    assert parse_scenario(auto).robots[0].Gamma is None
+    bad = copy.deepcopy(doc)
+    bad["robots"][0]["gains"]["Gamma"] = "automatic"
+    with pytest.raises(ScenarioError, match=r"robots\[0\]\.gains\.Gamma") as err:
+        parse_scenario(bad)
+    assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("seed", [14, 23])
+def test_frozen_gain_is_symmetric_positive_definite(seed):
+    sc = parse_scenario(generate_scenario(seed))
+    group = RobotGroup(sc, list(range(sc.n_robots)))
+    c = group.controller
+    state = c.initial_state()
+    rng = np.random.default_rng(seed)
+    state.g = 10.0 ** rng.uniform(-9, 0, size=state.g.shape)
+    gain = c.frozen(state).gain
+    assert np.array_equal(gain, np.swapaxes(gain, 1, 2))
+    assert np.linalg.eigvalsh(gain).min() > 0
+    # never excited (g = 0, as at t = 0): still positive definite
+    assert np.linalg.eigvalsh(c.frozen(c.initial_state()).gain).min() > 0
+
+
+def _figures(sc, mode):
+    res = simulate(sc, time=mode)
+    e = fleet_norms(sc, res.q, res.nu, res.u, res.d)["formation_error"]
+    t = res.t
+
+    def at(x):
+        return e[int(np.argmin(np.abs(t - x)))]
+
+    def peak(a, b):
+        return e[(t >= a - 1e-9) & (t <= b + 1e-9)].max()
+
+    return t, e, at, peak
+
+
+@pytest.mark.parametrize("seed", [11, 25])
+def test_auto_recovers_continuous(seed):
+    sc = parse_scenario(generate_scenario(seed))
+    t, e, at, peak = _figures(sc, "continuous")
+    pre = at(21.9)
+    assert np.all(np.isfinite(e))
+    late = t >= 32.0 - 1e-9
+    assert e[late].max() < 0.01 * pre  # below 1 % within 10 s of the switch, for good
+    assert at(40.0) < 1e-3 * pre
+    assert peak(35.0, 40.0) <= max(2.0 * peak(30.0, 35.0), 1e-12)
+
+
+def test_auto_recovers_sampled_1khz():
+    sc = parse_scenario(generate_scenario(11))
+    t, e, at, peak = _figures(sc, "sampled")
+    assert np.all(np.isfinite(e))
+    assert peak(39.0, 40.0) <= 2.0 * peak(13.9, 14.9)
