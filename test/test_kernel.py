@@ -41,6 +41,8 @@ def _scenario(name):
         doc["schedule"] = {"mismatch_time": 0.3, "adaptation_time": 0.6, "duration": 1.0}
         return parse_scenario(doc, name)
     return load_scenario(REPO / "config" / name)
+
+
 H = 1e-3
 
 
