@@ -23,8 +23,9 @@ from formation_control.core.generator import (
     generate_scenario,
     scenario_yaml,
 )
+from formation_control.core.group import RobotGroup
 from formation_control.core.scenario import ScenarioError, parse_scenario
-from formation_control.core.simulation import RobotGroup, fleet_norms, simulate
+from formation_control.core.simulation import fleet_norms, simulate
 
 SEEDS = range(30)
 

@@ -14,17 +14,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formation_control.tools.bag_reader import (
-    BagError,
+from formation_control.bag.reader import BagError, read_run
+from formation_control.bag.topics import (
     contract_topic,
     make_qos,
     qos_yaml,
-    read_run,
     required_topics,
     scenario_topics,
 )
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "formation_control"
+
+# DDS tests here, in-process and in children, use the module's own domain (conftest.ros_env)
+pytestmark = pytest.mark.usefixtures("ros_env")
 
 ODOM = "nav_msgs/msg/Odometry"
 WRENCH = "geometry_msgs/msg/WrenchStamped"
@@ -107,7 +109,7 @@ def _write_run(
     schedule='{"duration": 1.0}',
 ):
     """A synthetic run written with BagRecorder; returns the expected arrays."""
-    from formation_control.nodes.recorder import BagRecorder
+    from formation_control.bag.writer import BagRecorder
 
     rng = np.random.default_rng(seed)
     expected = {}
@@ -230,14 +232,14 @@ def test_bag_metadata_is_jazzy_v9_with_qos(ts, tmp_path):
 
 
 def test_bag_recorder_refuses_existing_output(tmp_path):
-    from formation_control.nodes.recorder import BagRecorder, RecorderError
+    from formation_control.bag.writer import BagRecorder, RecorderError
 
     with pytest.raises(RecorderError, match="exists already"):
         BagRecorder(tmp_path)
 
 
 def test_topics_from_scenario(tmp_path):
-    from formation_control.nodes.recorder import RecorderError, topics_from_scenario
+    from formation_control.bag.writer import RecorderError, topics_from_scenario
 
     sc = tmp_path / "s.yaml"
     sc.write_text(
@@ -285,7 +287,7 @@ def test_read_run_missing_topic(ts, tmp_path):
 
 
 def test_read_run_empty_required_topic(ts, tmp_path):
-    from formation_control.nodes.recorder import BagRecorder
+    from formation_control.bag.writer import BagRecorder
 
     bag = tmp_path / "run"
     with BagRecorder(bag) as rec:
@@ -296,7 +298,7 @@ def test_read_run_empty_required_topic(ts, tmp_path):
 
 
 def test_read_run_unclosed_bag(ts, tmp_path):
-    from formation_control.nodes.recorder import BagRecorder
+    from formation_control.bag.writer import BagRecorder
 
     bag = tmp_path / "run"
     rec = BagRecorder(bag)
@@ -308,24 +310,16 @@ def test_read_run_unclosed_bag(ts, tmp_path):
 
 
 def test_string_data_parser(ts):
-    from formation_control.nodes.recorder import _string_data
+    from formation_control.bag.cdr import cdr_string
 
     for text in ("finished", "", "adaptation"):
-        assert _string_data(_string(ts, text)) == text
+        assert cdr_string(_string(ts, text)) == text
 
 
 # --------------------------------------------------------------------------- DDS tests
-def _domain_id() -> str:
-    """The runner's ROS_DOMAIN_ID (scripts/test.sh sets one per run), else one from the pid."""
-    return os.environ.get("ROS_DOMAIN_ID") or str(100 + os.getpid() % 100)
-
-
 @pytest.fixture
-def ros_env(monkeypatch):
-    """Own DDS domain on localhost only; an rclpy context for this test."""
-    monkeypatch.setenv("ROS_DOMAIN_ID", _domain_id())
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
+def rclpy_ctx(ros_env):
+    """rclpy initialized in the module's own DDS domain (conftest.ros_env) for this test."""
     rclpy = pytest.importorskip("rclpy")
     from rclpy.signals import SignalHandlerOptions
 
@@ -343,14 +337,15 @@ def _spin_until(executor, cond, timeout):
 
 
 @pytest.mark.ros
-def test_recorder_node_counts_match(ros_env, tmp_path):
-    rclpy = ros_env
+def test_recorder_node_counts_match(rclpy_ctx, tmp_path):
+    rclpy = rclpy_ctx
     from geometry_msgs.msg import WrenchStamped
     from nav_msgs.msg import Odometry
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from formation_control.nodes.recorder import RecorderNode, make_executor
+    from formation_control.nodes.common import make_executor
+    from formation_control.nodes.recorder import RecorderNode
 
     K = 500
     topics = ["/robot_1/odom", "/robot_1/control"]
@@ -429,11 +424,9 @@ print('published', flush=True)
 
 
 def _env():
+    """A child's environment: the module's DDS domain (conftest.ros_env) and the sources."""
     env = dict(os.environ)
     env["PYTHONPATH"] = str(SRC) + os.pathsep + env.get("PYTHONPATH", "")
-    env["ROS_DOMAIN_ID"] = _domain_id()
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.pop("ROS_LOCALHOST_ONLY", None)
     return env
 
 
@@ -531,17 +524,18 @@ def test_recorder_bad_parameters(tmp_path, args, message):
 
 @pytest.mark.ros
 @pytest.mark.parametrize("record_clock", [True, False])
-def test_recorder_node_sim_time_log_time(ros_env, tmp_path, record_clock):
+def test_recorder_node_sim_time_log_time(rclpy_ctx, tmp_path, record_clock):
     """With use_sim_time the bag (log) time is the /clock time at receipt (read from the
     recorded /clock messages, or from the node's ROS clock when /clock is not recorded)."""
-    rclpy = ros_env
+    rclpy = rclpy_ctx
     from nav_msgs.msg import Odometry
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile
     from rosbags.rosbag2 import Reader
     from rosgraph_msgs.msg import Clock
 
-    from formation_control.nodes.recorder import RecorderNode, make_executor
+    from formation_control.nodes.common import make_executor
+    from formation_control.nodes.recorder import RecorderNode
 
     out = tmp_path / "bag"
     rec = RecorderNode(

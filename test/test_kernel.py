@@ -18,12 +18,11 @@ import pytest
 from formation_control.core import model
 from formation_control.core.controller import ControllerState
 from formation_control.core.generator import generate_scenario
+from formation_control.core.group import RobotGroup, group_robots
 from formation_control.core.kernel import KernelState, RobotKernel
 from formation_control.core.scenario import load_scenario, parse_scenario
 from formation_control.core.simulation import (
     EdgeMeasurements,
-    RobotGroup,
-    _groups,
     odometry_yaw,
     simulate_sampled,
     step_index,
@@ -49,7 +48,7 @@ H = 1e-3
 @pytest.fixture(scope="module", params=SCENARIOS)
 def fleet(request):
     sc = _scenario(request.param)
-    groups = _groups(sc)  # the batching simulate_sampled uses
+    groups = group_robots(sc)  # the batching simulate_sampled uses
     kernels = {int(i): RobotKernel(RobotGroup(sc, [int(i)])) for g in groups for i in g.indices}
     return sc, groups, kernels
 

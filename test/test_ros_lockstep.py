@@ -24,20 +24,6 @@ DURATION = float(os.environ.get("FORMATION_TEST_DURATION", "40"))
 
 
 @pytest.fixture(scope="module")
-def ros_env():
-    """A private DDS domain (150-199, from the pid) with localhost-only discovery."""
-    old = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
-    os.environ["ROS_DOMAIN_ID"] = str(150 + os.getpid() % 50)
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    yield dict(os.environ)
-    for k, v in old.items():
-        if v is None:
-            os.environ.pop(k, None)
-        else:
-            os.environ[k] = v
-
-
-@pytest.fixture(scope="module")
 def run(ros_env):
     import rclpy
 
@@ -153,7 +139,7 @@ def test_controller_subscriptions_from_live_graph(run):
                 f"/formation/edge_{l + 1}" for l, sign in sc.graph.incident_edges(i) if sign < 0
             }
             ctrl = nodes[f"{rb.name}/controller"]
-            assert ctrl.intra_process and ctrl.peer is nodes[f"{rb.name}/plant"]
+            assert ctrl.intra_process and ctrl.link.plant is nodes[f"{rb.name}/plant"]
             need = foreign
             allowed = {f"/{rb.name}/odom"} | incident
             deadline = time.monotonic() + 5.0
@@ -179,8 +165,9 @@ def test_malformed_messages_dropped(run):
     from geometry_msgs.msg import WrenchStamped
     from nav_msgs.msg import Odometry
 
+    from formation_control.contract.topics import QOS_DATA
     from formation_control.nodes import conversions as cv
-    from formation_control.nodes.common import QOS_DATA, QOS_DIST, make_executor
+    from formation_control.nodes.common import make_executor, qos_profile
 
     sc, nodes, _, _ = run
     plant, ctrl = nodes["robot_1/plant"], nodes["robot_1/controller"]
@@ -195,9 +182,10 @@ def test_malformed_messages_dropped(run):
     try:
         # an edge whose negative end is robot_1 reaches its controller over DDS
         l_in = next(l for l, sign in sc.graph.incident_edges(0) if sign < 0)
-        p_odom = probe.create_publisher(Odometry, "/robot_1/odom", QOS_DATA)
-        p_edge = probe.create_publisher(Odometry, f"/formation/edge_{l_in + 1}", QOS_DATA)
-        p_d = probe.create_publisher(WrenchStamped, "/robot_1/disturbance", QOS_DIST)
+        qos = qos_profile(QOS_DATA)
+        p_odom = probe.create_publisher(Odometry, "/robot_1/odom", qos)
+        p_edge = probe.create_publisher(Odometry, f"/formation/edge_{l_in + 1}", qos)
+        p_d = probe.create_publisher(WrenchStamped, "/robot_1/disturbance", qos)
         pubs = (p_odom, p_edge, p_d)
         deadline = time.monotonic() + 5.0
         while min(p.get_subscription_count() for p in pubs) < 1 and time.monotonic() < deadline:
@@ -226,7 +214,7 @@ def test_malformed_messages_dropped(run):
     assert np.all(np.isfinite(plant.q)) and np.all(np.isfinite(plant.nu))
     st = ctrl.state
     assert all(np.all(np.isfinite(a)) for a in (st.eta, st.zeta, st.xi_hat))
-    assert all(np.all(np.isfinite(v)) for v in plant.u_buf.values())
+    assert all(np.all(np.isfinite(v)) for v in plant.stepping.u.values())
 
 
 # ------------------------------------------------------------------ (d) bad input
@@ -252,7 +240,7 @@ def test_malformed_messages_dropped(run):
     ],
 )
 def test_bad_input_one_line_error(ros_env, args, words):
-    env = dict(ros_env, PYTHONPATH=str(PKG))
+    env = ros_env.env(PYTHONPATH=str(PKG))
     proc = subprocess.run(
         [sys.executable, "-m", "formation_control.nodes.robot", "--ros-args", *args],
         cwd=ROOT,

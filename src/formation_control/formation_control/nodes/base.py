@@ -10,18 +10,11 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import String
 
+from formation_control.contract.schedule import Schedule
+from formation_control.contract.topics import QOS_LATCHED, TOPIC_PHASE, TOPIC_SCHEDULE
 from formation_control.core.scenario import Scenario
 
-from .common import (
-    QOS_LATCHED,
-    TOPIC_PHASE,
-    TOPIC_SCHEDULE,
-    ConfigError,
-    Schedule,
-    check_mode,
-    load_checked_scenario,
-    resolve_rate,
-)
+from .common import ConfigError, check_mode, load_checked_scenario, qos_profile, resolve_rate
 
 PARAMS = {
     "scenario": ("", "path to the scenario YAML"),
@@ -76,8 +69,9 @@ class FormationNode(Node):
         self._barrier_pubs: list[tuple] = []
         self._barrier_timer = None
         self._warned: dict[str, float] = {}
-        self.create_subscription(String, TOPIC_SCHEDULE, self._on_schedule, QOS_LATCHED)
-        self.create_subscription(String, TOPIC_PHASE, self._on_phase, QOS_LATCHED)
+        latched = qos_profile(QOS_LATCHED)
+        self.create_subscription(String, TOPIC_SCHEDULE, self._on_schedule, latched)
+        self.create_subscription(String, TOPIC_PHASE, self._on_phase, latched)
 
     # ------------------------------------------------------------ schedule/phase
     def _on_schedule(self, msg: String) -> None:
@@ -125,6 +119,20 @@ class FormationNode(Node):
             self.ready = True
             self.start()
 
+    # -------------------------------------------------------------------- time
+    @property
+    def step_rate(self) -> float:
+        """Rate of the step stamps: the schedule's, or the parameter's before it arrives."""
+        return self.rate_param if self.schedule is None else self.schedule.rate
+
+    def now_seconds(self) -> float:
+        """Run time on this node's ROS clock [s]: sim time, or the system time since
+        the schedule's ``start_time`` (real time without ``use_sim_time``)."""
+        t = self.get_clock().now().nanoseconds * 1e-9
+        if not self.get_parameter("use_sim_time").value and self.schedule is not None:
+            t -= getattr(self.schedule, "start_time", 0.0) or 0.0
+        return t
+
     # --------------------------------------------------------------- overrides
     def on_schedule(self, sch: Schedule) -> None:  # set up step data
         pass
@@ -137,7 +145,7 @@ class FormationNode(Node):
         """A warning at most every ``period`` s per ``key``; ``message`` is built only then.
 
         rclpy's ``throttle_duration_sec`` inspects the caller's frame on every call,
-        even a suppressed one; at 1 kHz that took 68 % of a real-time robot's CPU.
+        even a suppressed one, which is too slow for a per-step path.
         """
         now = time.monotonic()
         if now - self._warned.get(key, -1e18) >= period:
