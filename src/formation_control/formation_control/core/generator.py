@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .exosystem import check_assumptions, phi_matrix
+from .exosystem import ExosystemError, check_assumptions, phi_matrix
 
 __all__ = ["generate_scenario", "scenario_yaml", "GRAPH_KINDS", "REGRESSION_SEEDS"]
 
@@ -184,9 +184,14 @@ def generate_scenario(seed: int) -> dict[str, Any]:
         delta = round(float(mass * rng.uniform(-0.25, 0.5)), 3)
         kappa = round(float(inertia / mass * rng.uniform(0.5, 1.5)), 4)
         f, sigma = _frequencies(rng, k)
-        H, N = _internal_model(rng, 2 * k, float(np.max(f + np.maximum(sigma, 0))))
-        for freqs in (f, f + sigma):
-            check_assumptions(H, N, phi_matrix(freqs), f"generated robot {i + 1}")
+        while True:  # redraw until A0-A2 pass the loader's own (numerical) checks
+            H, N = _internal_model(rng, 2 * k, float(np.max(f + np.maximum(sigma, 0))))
+            try:
+                for freqs in (f, f + sigma):
+                    check_assumptions(H, N, phi_matrix(freqs), f"generated robot {i + 1}")
+            except ExosystemError:
+                continue
+            break
         amp = rng.uniform(0.5, 1.5, size=k)
         phase = rng.uniform(-math.pi, math.pi, size=k)
         w0 = np.ravel(np.column_stack((amp * np.cos(phase), amp * np.sin(phase))))
