@@ -22,6 +22,7 @@ indicative only when other work shares the machine.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -63,19 +64,32 @@ def phase_metrics(t: np.ndarray, e: np.ndarray) -> dict:
     }
 
 
-def run_one(job: tuple[str, str]) -> dict:
-    """Simulate one (scenario, mode); ``scenario`` is ``seed:N`` or a file path."""
+class _TimeoutError(Exception):
+    pass
+
+
+def _alarm(signum, frame):
+    raise _TimeoutError
+
+
+def run_one(job: tuple[str, str, float]) -> dict:
+    """Simulate one (scenario, mode, time limit); ``scenario`` is ``seed:N`` or a file path.
+
+    A run that has not finished within the limit (an adaptive solver creeping
+    along a diverging solution) is reported as diverged."""
     from formation_control.core.generator import generate_scenario
     from formation_control.core.scenario import load_scenario, parse_scenario
     from formation_control.core.simulation import fleet_norms, simulate
 
-    label, mode = job
+    label, mode, limit = job
     if label.startswith("seed:"):
         seed = int(label[5:])
         sc = parse_scenario(generate_scenario(seed), f"generated_{seed}")
     else:
         sc = load_scenario(label)
     t0 = time.perf_counter()
+    signal.signal(signal.SIGALRM, _alarm)
+    signal.alarm(int(limit))
     try:
         res = simulate(sc, time=mode, rate=1000.0 if mode == "sampled" else None)
         e = fleet_norms(sc, res.q, res.nu, res.u, res.d)["formation_error"]
@@ -84,6 +98,10 @@ def run_one(job: tuple[str, str]) -> dict:
         out = phase_metrics(res.t, e)
     except (RuntimeError, FloatingPointError, ValueError) as err:
         out = {"error": str(err).splitlines()[0]}
+    except _TimeoutError:
+        out = {"error": f"no result within {limit:g} s"}
+    finally:
+        signal.alarm(0)
     out.update(
         label=label,
         mode=mode,
@@ -124,13 +142,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--modes", default="continuous,sampled")
     ap.add_argument("--scenario", action="append", default=[], help="extra scenario file")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes")
+    ap.add_argument("--limit", type=float, default=300.0, help="wall s per run, then: diverged")
     args = ap.parse_args(argv)
     modes = [m for m in args.modes.split(",") if m]
     if any(m not in ("continuous", "sampled") for m in modes) or args.count < 0:
         print("bench_adaptation: error: --modes is continuous and/or sampled", file=sys.stderr)
         return 2
     labels = [f"seed:{s}" for s in range(args.seed, args.seed + args.count)] + args.scenario
-    jobs = [(lab, m) for lab in labels for m in modes]
+    jobs = [(lab, m, args.limit) for lab in labels for m in modes]
     print(
         "| scenario | N | k | p | mode | floor | ‖z̃‖ 21.9 s | to 1 % (s) | ‖z̃‖ 40 s "
         "| 40 s / 21.9 s | wall (s) | checks |"
