@@ -207,14 +207,17 @@ class AutoGain:
     W: list  # (p_a, p_a, m, m) nested lists
     Kinv: tuple[float, float, float]  # (K⁻¹₀₀, K⁻¹₀₁ + K⁻¹₁₀, K⁻¹₁₁)
     S0: np.ndarray  # (m, m)
+    omega_min: float = math.inf  # rad/s: the lowest nominal frequency of the robot's exosystem
     c: float = 10.0  # 1/s: a-block rate scale; each of the p_a directions gets c/√p_a
-    eps: float = 1e-6  # relative regularization of the a-block Gram
+    kappa_omega: float = 0.5  # the per-direction rate is at most kappa_omega * omega_min
+    eps: float = 1e-12  # relative regularization of the a-block Gram
     c_b: float = 0.1  # 1/s: b-block rate relative to its energy at the switch
-    mu: float = 0.5  # 1/s: forgetting rate of S and g
+    mu: float = 2.0  # 1/s: forgetting rate of S and g
 
     @staticmethod
-    def build(Ca, Cb, cF, K_Z, T0) -> AutoGain:
-        """From the regressor tensors ``Ca, Cb (p, 2, m)``, ``cF (p,)``, ``K_Z`` and ``T⁰``."""
+    def build(Ca, Cb, cF, K_Z, T0, frequencies=()) -> AutoGain:
+        """From the regressor tensors ``Ca, Cb (p, 2, m)``, ``cF (p,)``, ``K_Z``, ``T⁰``
+        and the robot's nominal exosystem frequencies (rad/s; a bias block's 0 is ignored)."""
         Ca, Cb, cF = np.asarray(Ca), np.asarray(Cb), np.asarray(cF)
         p = cF.shape[0]
         a_cols = tuple(j for j in range(p) if not Cb[j].any() and cF[j] == 0.0)
@@ -229,12 +232,18 @@ class AutoGain:
             W=W,
             Kinv=(float(Kinv[0, 0]), float(Kinv[0, 1] + Kinv[1, 0]), float(Kinv[1, 1])),
             S0=0.5 * (T0 @ T0.T),
+            omega_min=min((float(f) for f in frequencies if f > 0.0), default=math.inf),
         )
+
+    @property
+    def rate(self) -> float:
+        """Per-direction rate of the a-block: ``min(c/√p_a, κ_ω ω_min)`` (1/s)."""
+        return min(self.c / math.sqrt(len(self.a_cols)), self.kappa_omega * self.omega_min)
 
     def gain(self, S, g) -> list[list[float]]:
         """``Γ`` (p × p, nested lists) from ``S`` (m × m) and ``g`` (p,), on Python floats.
 
-        a-block: ``(c/√p_a) (G + ε tr(G)/p_a I)⁻¹`` with ``G_jk = Σ W_jkqr S_qr``;
+        a-block: ``r (G + ε tr(G)/p_a I)⁻¹``, ``r`` = :attr:`rate`, with ``G_jk = Σ W_jkqr S_qr``;
         b-block: ``c_b / g_j`` on the diagonal; zero coupling between the blocks.
         The result is symmetric to the bit and positive definite (``S ≻ 0``, ``g_j > 0``).
         Both the batched code and :class:`~.kernel.RobotKernel` call this, so the
@@ -259,7 +268,7 @@ class AutoGain:
             G[j][j] = G[j][j] + reg
         Ginv = _spd_inverse(G)
         out = [[0.0] * p for _ in range(p)]
-        scale = self.c / math.sqrt(pa)
+        scale = self.rate
         for x, j in enumerate(a):
             for y, k in enumerate(a):
                 out[j][k] = scale * (0.5 * (Ginv[x][y] + Ginv[y][x]))

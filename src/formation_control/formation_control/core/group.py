@@ -55,7 +55,12 @@ class RobotGroup:
         if self.auto:
             auto = [
                 AutoGain.build(
-                    pz.Ca, pz.Cb, pz.cF, s.K_Z, sylvester_T(s.H, s.N, s.Psi, self.Phi[False][a])
+                    pz.Ca,
+                    pz.Cb,
+                    pz.cF,
+                    s.K_Z,
+                    sylvester_T(s.H, s.N, s.Psi, self.Phi[False][a]),
+                    s.true_frequencies(False),
                 )
                 for a, (s, pz) in enumerate(zip(specs, params))
             ]
