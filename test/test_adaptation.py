@@ -13,6 +13,7 @@ continuous criteria yet: docs/reproduction.md, "Adaptation on generated scenario
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
@@ -93,7 +94,29 @@ def _figures(sc, mode):
     return t, e, at, peak
 
 
-@pytest.mark.parametrize("seed", [11, 25])
+def test_rate_is_capped_by_the_lowest_nominal_frequency():
+    """r = min(c/√p_a, κ_ω ω_min) (derivation.md "Γ auto"): seed 24's last robot has
+    f = 1.69 rad/s, so its a-block rate is 0.845 s⁻¹; seed 1's first (11.56 rad/s)
+    keeps c/√p_a."""
+    sc = parse_scenario(generate_scenario(24))
+    group = RobotGroup(sc, list(range(sc.n_robots)))
+    ags = group.controller.auto
+    slow = ags[-1]
+    assert slow.omega_min == pytest.approx(sc.robots[-1].frequencies.min())
+    assert slow.rate == pytest.approx(0.5 * 1.69)
+    assert slow.rate < slow.c / np.sqrt(len(slow.a_cols))
+    fast = RobotGroup(parse_scenario(generate_scenario(1)), [0]).controller.auto[0]
+    assert fast.rate == fast.c / np.sqrt(len(fast.a_cols))
+    # the frozen a-block is r (G + reg)⁻¹: twice the rate, twice the gain, to the rounding
+    state = group.controller.initial_state()
+    double = dataclasses.replace(slow, c=2.0 * slow.c, kappa_omega=2.0 * slow.kappa_omega)
+    g1 = np.array(slow.gain(state.S[-1].tolist(), state.g[-1].tolist()))
+    g2 = np.array(double.gain(state.S[-1].tolist(), state.g[-1].tolist()))
+    a = list(slow.a_cols)
+    np.testing.assert_allclose(g2[np.ix_(a, a)], 2.0 * g1[np.ix_(a, a)], rtol=1e-12)
+
+
+@pytest.mark.parametrize("seed", [11, 25, 19, 23])  # k = 1, 1, 2, 3
 def test_auto_recovers_continuous(seed):
     sc = parse_scenario(generate_scenario(seed))
     t, e, at, peak = _figures(sc, "continuous")
