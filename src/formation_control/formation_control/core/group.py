@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from . import model
-from .controller import Controller, ControllerState
-from .exosystem import phi_matrix, transition
+from .controller import AutoGain, Controller, ControllerState
+from .exosystem import phi_matrix, sylvester_T, transition
 from .scenario import Scenario
 
 __all__ = ["RobotGroup", "group_robots"]
@@ -48,6 +48,22 @@ class RobotGroup:
             flag: st([s.true_frequencies(flag) for s in specs]) for flag in (False, True)
         }
         params = [s.parametrization for s in specs]
+        self.auto = specs[0].Gamma is None
+        if any((s.Gamma is None) != self.auto for s in specs):
+            raise ValueError("a group mixes Gamma auto and explicit Gamma")
+        auto = None
+        if self.auto:
+            auto = [
+                AutoGain.build(
+                    pz.Ca,
+                    pz.Cb,
+                    pz.cF,
+                    s.K_Z,
+                    sylvester_T(s.H, s.N, s.Psi, self.Phi[False][a]),
+                    s.true_frequencies(False),
+                )
+                for a, (s, pz) in enumerate(zip(specs, params))
+            ]
         self.controller = Controller(
             M0=self.M0,
             kappa=np.array([s.inertia_ratio for s in specs]),
@@ -56,11 +72,12 @@ class RobotGroup:
             H=st([s.H for s in specs]),
             N=st([s.N for s in specs]),
             K_Z=st([s.K_Z for s in specs]),
-            Gamma=st([s.Gamma for s in specs]),
+            Gamma=None if self.auto else st([s.Gamma for s in specs]),
             R0=st([pz.R0 for pz in params]),
             Ca=st([pz.Ca for pz in params]),
             Cb=st([pz.Cb for pz in params]),
             cF=st([pz.cF for pz in params]),
+            auto=auto,
         )
         self._E: dict[tuple[bool, float], np.ndarray] = {}
 
@@ -111,8 +128,9 @@ class RobotGroup:
 
 
 def group_robots(scenario: Scenario) -> list[RobotGroup]:
-    """The fleet as groups of robots with equal ``(m, p)``, in order of first appearance."""
-    keys: dict[tuple[int, int], list[int]] = {}
+    """The fleet as groups of robots with equal ``(m, p)`` and gain kind (explicit or
+    ``Gamma: auto``), in order of first appearance."""
+    keys: dict[tuple[int, int, bool], list[int]] = {}
     for i, r in enumerate(scenario.robots):
-        keys.setdefault((r.dim, r.parametrization.size), []).append(i)
+        keys.setdefault((r.dim, r.parametrization.size, r.Gamma is None), []).append(i)
     return [RobotGroup(scenario, idx) for idx in keys.values()]
