@@ -360,7 +360,8 @@ except KeyboardInterrupt:
 
 @pytest.fixture
 def stand_ins(tmp_path):
-    """A directory of stand-in robot/exosystem/supervisor executables (and the real recorder)."""
+    """A directory of stand-in robot/exosystem/supervisor/visualizer executables (and the real
+    recorder)."""
     d = tmp_path / "bin"
     d.mkdir()
     script = d / "stand_in.py"
@@ -368,6 +369,7 @@ def stand_ins(tmp_path):
     script.chmod(0o755)
     for name in ("formation_robot", "formation_exosystem", "formation_supervisor"):
         (d / name).symlink_to(script)
+    (d / "formation_visualizer").symlink_to(script)  # spins until stopped, like a robot
     rec = d / "formation_recorder"
     rec.write_text(
         f"#!{sys.executable}\nimport sys\n"
@@ -406,6 +408,17 @@ def test_child_failure_is_reported(tmp_path, stand_ins):
     assert proc.returncode not in (0, None)
     err = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(err) == 1 and "robot_2" in err[0] and "boom from stand-in" in err[0], proc.stderr
+    pids = _pids_from_output(proc.stdout)
+    assert pids and not any(_alive(p) for p in pids.values())
+
+
+def test_missing_executable_is_one_line(tmp_path, stand_ins):
+    (Path(stand_ins) / "formation_visualizer").unlink()
+    proc = run_demo("--duration", 30, "--out", tmp_path / "run", timeout=120,
+                    FORMATION_DEMO_LIBEXEC=stand_ins)  # fmt: skip
+    err = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 1, proc.stderr
+    assert len(err) == 1 and "cannot start visualizer" in err[0], proc.stderr
     pids = _pids_from_output(proc.stdout)
     assert pids and not any(_alive(p) for p in pids.values())
 

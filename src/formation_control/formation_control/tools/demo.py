@@ -130,7 +130,10 @@ def run(args, scenario) -> int:
                 exe = child.cmd[0] if child.cmd[0] != sys.executable else None
                 if exe is not None:
                     child.cmd = [sys.executable, "-m", "cProfile", "-o", str(prof)] + child.cmd
-            group.start(child, env)
+            try:
+                group.start(child, env)
+            except OSError as exc:  # the started ones are stopped below
+                raise DemoError(f"cannot start {child.name} ({child.cmd[0]}): {exc}") from None
             _say(f"[demo] started {child.name} pid {child.pid}")
         (args.out / "pids.json").write_text(
             json.dumps(
