@@ -208,7 +208,7 @@ class AutoGain:
     Kinv: tuple[float, float, float]  # (K⁻¹₀₀, K⁻¹₀₁ + K⁻¹₁₀, K⁻¹₁₁)
     S0: np.ndarray  # (m, m)
     omega_min: float = math.inf  # rad/s: the lowest nominal frequency of the robot's exosystem
-    c: float = 10.0  # 1/s: a-block rate scale; each of the p_a directions gets c/√p_a
+    c: float = 10.0  # 1/s: a-block rate scale; each of the p_a directions gets at most c/√p_a
     kappa_omega: float = 0.5  # the per-direction rate is at most kappa_omega * omega_min
     eps: float = 1e-10  # relative regularization of the a-block Gram
     c_b: float = 0.1  # 1/s: b-block rate relative to its energy at the switch
