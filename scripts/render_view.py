@@ -27,7 +27,7 @@ def main(argv=None) -> int:
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
 
-    from formation_control.contract.topics import PATH, TOPIC_MARKERS, topic_spec
+    from formation_control.contract.topics import PATH, TOPIC_MARKERS, topic_path, topic_spec
 
     def is_path(topic: str) -> bool:
         spec = topic_spec(topic)
@@ -84,7 +84,7 @@ def main(argv=None) -> int:
     ax.set_xlabel("x [m] (frame world)")
     ax.set_ylabel("y [m]")
     ax.set_title(
-        f"/formation/markers and /robot_i/path at t = {t:.2f} s\n"
+        f"{TOPIC_MARKERS} and {topic_path('robot_i')} at t = {t:.2f} s\n"
         "arrows: robots (heading); solid: graph edges; circles + dashed: desired formation"
     )
     fig.savefig(a.out, dpi=110)

@@ -70,6 +70,7 @@ from .conversions import odom_from_cdr
 __all__ = ["RecorderNode", "main"]
 
 EXCLUDED = ("/rosout", "/parameter_events")
+TF_EARLY_MAX = 100_000  # odometry messages kept for /tf until the schedule is in
 
 
 REC_PARAMS = {
@@ -171,6 +172,7 @@ class RecorderNode(Node):
 
         self.tf: TfFromOdometry | None = None
         self._odom_robot: dict[str, str] = {}  # odom topic -> robot, for /tf
+        self._tf_early: list[tuple[str, bytes, int]] = []  # odometry before the schedule
         if scenario:
             d_ac = _d_ac_of(scenario)
             self.tf = TfFromOdometry(self.bag, d_ac)
@@ -256,16 +258,11 @@ class RecorderNode(Node):
             return on_clock
         robot = self._odom_robot.get(topic)
         if robot is not None and self.tf is not None:
-            tf = self.tf
 
             def on_odom(raw: bytes) -> None:
                 now = self._now_ns()
                 write(now, raw)
-                stamp = tf.log_stamp(raw)
-                if stamp is not None:
-                    got = odom_from_cdr(raw, tf.rate)
-                    if got is not None:
-                        tf.write_pose(robot, stamp, got.q, now)
+                self._tf_from_odom(robot, raw, now)
 
             return on_odom
         if topic == TOPIC_SCHEDULE and self.tf is not None:
@@ -278,6 +275,9 @@ class RecorderNode(Node):
                     self.get_logger().warning(f"unparsable {TOPIC_SCHEDULE}: no /tf written")
                 else:
                     self.tf.on_schedule(sch.rate, sch.log_every, now)
+                    early, self._tf_early = self._tf_early, []
+                    for args in early:
+                        self._tf_from_odom(*args)
 
             return on_schedule
         if topic == TOPIC_PHASE:
@@ -292,6 +292,20 @@ class RecorderNode(Node):
             write(self._now_ns(), raw)
 
         return on_msg
+
+    def _tf_from_odom(self, robot: str, raw: bytes, now: int) -> None:
+        """``/tf`` of one odometry message at a log step; kept until the schedule (the
+        log grid) is in: the latched schedule may arrive after the first odometry."""
+        tf = self.tf
+        if not tf.log_every:
+            if len(self._tf_early) < TF_EARLY_MAX:
+                self._tf_early.append((robot, bytes(raw), now))
+            return
+        stamp = tf.log_stamp(raw)
+        if stamp is not None:
+            got = odom_from_cdr(raw, tf.rate)
+            if got is not None:
+                tf.write_pose(robot, stamp, got.q, now)
 
     def _poll_graph(self) -> None:
         graph = dict(self.get_topic_names_and_types())

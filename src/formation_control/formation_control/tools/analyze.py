@@ -215,7 +215,9 @@ def analyze(bag: str | Path, out_dir: str | Path, scenario: Scenario | None = No
         scenario = scenario_from_run(run)
         missing = [r.name for r in scenario.robots if r.name not in run["robot"]]
         if missing:
-            raise BagError(f"bag {bag} lacks topic /{missing[0]}/odom")
+            from formation_control.contract.topics import topic_odom
+
+            raise BagError(f"bag {bag} lacks topic {topic_odom(missing[0])}")
     report = first_segment(run, scenario)
     result = result_from_run(run, scenario)
     result.meta["coverage"] = coverage(run, scenario, _schedule(run), result.t, report, recovery)
