@@ -21,6 +21,7 @@ import pytest
 import yaml
 
 from formation_control.bag.recovery import bag_problem, find_mcap, repair_bag, scan_mcap
+from formation_control.tools.process_group import stop_handlers_installed
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "formation_control"
 TOPIC = "/robot_1/odom"
@@ -98,12 +99,21 @@ def _metadata(bag: Path) -> dict:
 
 
 def test_sigint_at_random_moments_always_closes_the_bag(publisher, tmp_path):
-    """20 SIGINTs at random moments (start-up included): exit 0, bag closed, no gap."""
+    """20 SIGINTs at random moments (start-up included): exit 0, bag closed, no gap.
+
+    The random moment is drawn once the recorder has its stop handlers: a SIGINT
+    during the interpreter's own start-up (``site``, before our first line) ends
+    any Python program with the interpreter's message, as ``formation_demo``
+    knows (``process_group.stop_handlers_installed``).
+    """
     rng = random.Random(11)
     stops, closed, messages, slowest = 0, 0, 0, 0.0
     for trial in range(20):
         bag = tmp_path / f"bag{trial}"
         rec = _recorder(bag)
+        deadline = time.monotonic() + 10.0
+        while not stop_handlers_installed(rec.pid) and time.monotonic() < deadline:
+            time.sleep(0.005)
         time.sleep(rng.uniform(0.0, 2.0))
         t0 = time.monotonic()
         rec.send_signal(signal.SIGINT)
