@@ -65,7 +65,13 @@ def run_processes(
         raise ValueError(f"mode must be one of {', '.join(MODES)}, not {mode!r}")
     record = bag is not None
     sc = str(scenario_path)
-    common = {"scenario": sc, "mode": mode, "rate": float(rate), "expect_recorder": record}
+    common = {
+        "scenario": sc,
+        "mode": mode,
+        "rate": float(rate),
+        "expect_recorder": record,
+        "expect_visualizer": visualize,
+    }
     sim_time = mode == "lockstep"
     out: list[Process] = []
     if record:

@@ -259,18 +259,22 @@ def odom_readers(sc: Scenario, i: int) -> list[int]:
 
 
 def expected_subscribers(
-    sc: Scenario, recorder: bool, intra_process: bool = True
+    sc: Scenario, recorder: bool, intra_process: bool = True, visualizer: bool = False
 ) -> dict[str, int]:
     """Minimum matched DDS subscriptions per contract topic (``+1`` each with the recorder).
 
     With ``intra_process`` a robot's own odom and control and the edges it owns
-    reach its other node in-process, so they have one DDS subscriber fewer.
+    reach its other node in-process, so they have one DDS subscriber fewer.  The
+    visualizer reads every odom: counted when it runs, a matched visualizer could
+    otherwise stand in for a neighbour's plant that has not matched yet, and the
+    plant would miss step 0 (a lockstep run then never starts).
     """
     rec = 1 if recorder else 0
+    vis = 1 if visualizer else 0
     own = 0 if intra_process else 1
     out: dict[str, int] = {}
     for i, r in enumerate(sc.robots):
-        out[topic_odom(r.name)] = own + len(odom_readers(sc, i)) + rec
+        out[topic_odom(r.name)] = own + len(odom_readers(sc, i)) + rec + vis
         out[topic_control(r.name)] = own + rec
         out[topic_disturbance(r.name)] = 1 + rec
         out[topic_estimates(r.name)] = 1 + rec  # supervisor (+ recorder)

@@ -23,6 +23,11 @@ PARAMS = {
     "mode": ("lockstep", "lockstep (bit-exact with simulate_sampled) or realtime (timers, ZOH)"),
     "rate": (0.0, "control/plant rate in Hz; 0 = the scenario's controller.rate"),
     "expect_recorder": (False, "wait for formation_recorder's subscriptions at the start barrier"),
+    "expect_visualizer": (
+        False,
+        "count formation_visualizer's odom subscriptions at the start barrier (it reads every "
+        "robot's odom; without this a neighbour's plant could be taken for matched)",
+    ),
     "intra_process": (
         True,
         "deliver a robot's own odom, owned edges and control between its plant and controller "
@@ -88,6 +93,7 @@ class FormationNode(Node):
         self.mode = check_mode(self.params["mode"])
         self.rate_param = resolve_rate(self.params["rate"], self.sc)
         self.expect_recorder = bool(self.params["expect_recorder"])
+        self.expect_visualizer = bool(self.params["expect_visualizer"])
         self.intra_process = bool(self.params["intra_process"])
         self.schedule: Schedule | None = None
         self.phase = ""

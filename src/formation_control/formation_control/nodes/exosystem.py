@@ -57,7 +57,9 @@ class ExosystemNode(FormationNode):
         self.groups = [RobotGroup(sc, [i]) for i in range(sc.n_robots)]
         self.names = [r.name for r in sc.robots]
         self.w = [g.initial_exosystem() for g in self.groups]
-        exp = expected_subscribers(sc, self.expect_recorder, self.intra_process)
+        exp = expected_subscribers(
+            sc, self.expect_recorder, self.intra_process, self.expect_visualizer
+        )
         self.pubs = []
         qos = qos_profile(QOS_DATA)
         for name in self.names:

@@ -75,7 +75,9 @@ class SupervisorNode(FormationNode):
             raise ConfigError(str(exc)) from None
         self.linger = float(self.params["linger"])
         self.names = [r.name for r in sc.robots]
-        self.expected = expected_subscribers(sc, self.expect_recorder, self.intra_process)
+        self.expected = expected_subscribers(
+            sc, self.expect_recorder, self.intra_process, self.expect_visualizer
+        )
         latched = qos_profile(QOS_LATCHED)
         self.pub_schedule = self.create_publisher(String, TOPIC_SCHEDULE, latched)
         self.pub_phase = self.create_publisher(String, TOPIC_PHASE, latched)
