@@ -15,6 +15,7 @@
     mode: lockstep
     rate: 0.0               # 0 = the scenario's controller.rate
     expect_recorder: false
+    expect_visualizer: false  # true when formation_visualizer runs too
     use_sim_time: true      # lockstep: the supervisor's /clock
 /robot_1/plant:
   ros__parameters:
