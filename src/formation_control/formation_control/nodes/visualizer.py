@@ -7,7 +7,9 @@ steps) it publishes
   arrow along its heading with its name, the graph's edges between the front
   points, and the desired formation (points and edges) placed where the fleet
   converges (:func:`formation_control.core.scene.scene`);
-* ``/<robot>/path`` (``nav_msgs/Path``): each robot's path so far.
+* ``/<robot>/path`` (``nav_msgs/Path``): each robot's path so far, one pose and
+  one message every ``path_period`` s (a Path carries its whole history, so one
+  per log frame would make the bag grow with the square of the run's length).
 
 It reads the robots' ``/<robot>/odom`` best-effort (it never slows the run
 down) and decodes only the first message of every log period; the geometry
@@ -45,6 +47,7 @@ __all__ = ["VisualizerNode", "main", "scene_markers"]
 FRAME = FRAME_WORLD
 VIS_PARAMS = {
     "max_path_poses": (5000, "poses kept per robot path (oldest dropped)"),
+    "path_period": (0.5, "seconds of run time between two poses (and messages) of a path"),
 }
 # best effort: a slow visualizer loses samples instead of back-pressuring the plants
 QOS_ODOM_VIEW = QoSProfile(
@@ -121,6 +124,7 @@ class VisualizerNode(FormationNode):
         sc = self.sc
         self.names = [r.name for r in sc.robots]
         self.max_poses = int(self.params["max_path_poses"])
+        self.path_every = max(1, round(float(self.params["path_period"]) * self.sc.log_rate))
         view = qos_profile(QOS_VIEW)
         self.pub_markers = self.create_publisher(MarkerArray, TOPIC_MARKERS, view)
         self.pub_paths = [self.create_publisher(Path, topic_path(n), view) for n in self.names]
@@ -165,6 +169,9 @@ class VisualizerNode(FormationNode):
         q = np.array([per[i][1] for i in range(len(self.names))])
         s = scene(self.sc, q)
         self.pub_markers.publish(scene_markers(self.sc, s, stamp))
+        self.frames += 1
+        if (self.frames - 1) % self.path_every:
+            return
         for i, path in enumerate(self.paths):
             pose = PoseStamped()
             pose.header.frame_id = FRAME
@@ -176,7 +183,6 @@ class VisualizerNode(FormationNode):
                 del path.poses[0]
             path.header.stamp = stamp
             self.pub_paths[i].publish(path)
-        self.frames += 1
 
     def report(self) -> None:
         self.get_logger().info(f"shutdown: {self.frames} frames, dropped={self.dropped}")
