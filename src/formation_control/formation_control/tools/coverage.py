@@ -33,11 +33,18 @@ _STREAMS = (
 
 
 def _segments(t: np.ndarray) -> list[tuple[int, int]]:
-    """``[(start, stop), ...]`` index ranges of ``t`` between the points where it goes back."""
+    """``[(start, stop), ...]`` index ranges of ``t`` between the points where it goes back.
+
+    A restart goes back to a stamp the stream has already carried (its step
+    counter starts again); a stamp that goes back to one not seen yet is only a
+    reordering (messages recorded before the first ``/clock`` share one log
+    time, and a bag's readers order ties by chunk), not a cut.
+    """
     t = np.asarray(t, dtype=float)
     if t.size == 0:
         return []
-    cuts = (np.nonzero(np.diff(t) < 0.0)[0] + 1).tolist()
+    back = np.nonzero(np.diff(t) < 0.0)[0] + 1
+    cuts = [int(j) for j in back if np.any(t[:j] == t[j])]
     bounds = [0, *cuts, t.size]
     return [(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
