@@ -83,6 +83,9 @@ if [ "${FORCE_BUILD:-0}" != 1 ] && [ -f install/setup.bash ] \
 else
     log "colcon build (symlink install) -> build/ install/ log/"
     mkdir -p log
+    # start from a clean package build: files an older checkout installed (a console
+    # script where this one links a bin/ script) make a symlink install fail
+    rm -rf build/formation_control install/formation_control
     if ! colcon --log-base log build --base-paths src --build-base build --install-base install \
             --symlink-install --event-handlers console_cohesion- summary- status- \
             > log/colcon_build.out 2>&1 < /dev/null; then
