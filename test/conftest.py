@@ -5,7 +5,10 @@ the :func:`ros_env` fixture.  It takes a ``ROS_DOMAIN_ID`` that no other test
 module on this machine holds (a lock file per domain id, held while the module
 runs, so concurrent suites cannot collide), sets it and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` in ``os.environ`` for the module
-(children inherit them) and restores the environment afterwards.
+(children inherit them) and restores the environment afterwards.  Before and
+after, it removes the Fast DDS shared-memory files of participants that died
+without deleting themselves (tests SIGKILL processes on purpose;
+``tools/fastdds_shm.py``).
 """
 
 from __future__ import annotations
@@ -17,6 +20,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+
+from formation_control.tools.fastdds_shm import clean_zombie_shm
 
 MAX_DOMAIN_ID = 232  # the largest domain id whose RTPS ports fit (Fast DDS)
 LOCK_DIR = Path(tempfile.gettempdir()) / "formation_control_ros_domains"
@@ -53,6 +58,7 @@ def _lock_free_domain() -> tuple[int, object]:
 def ros_env():
     """A DDS domain of this module's own with localhost-only discovery (see the module doc)."""
     domain, lock = _lock_free_domain()
+    clean_zombie_shm()  # ports of processes other tests killed would delay every start-up
     try:
         with pytest.MonkeyPatch.context() as mp:
             mp.setenv("ROS_DOMAIN_ID", str(domain))
@@ -60,5 +66,6 @@ def ros_env():
             mp.delenv("ROS_LOCALHOST_ONLY", raising=False)
             yield RosEnv(domain)
     finally:
+        clean_zombie_shm()
         fcntl.flock(lock, fcntl.LOCK_UN)
         lock.close()

@@ -6,8 +6,9 @@ demo's documented ``128 + signal``).  While the process is still importing
 (``os._exit``): raising ``SystemExit`` there is not safe, because an import
 running in C turns it into an ``ImportError`` traceback (numpy's
 ``PyCapsule_Import could not import module "datetime"``).  Once the process
-builds its nodes, its own handler only records the signal and the process
-stops where it is safe to.  Further SIGINTs are ignored: a terminal's
+creates its DDS participant, its own handler takes over and the process
+stops where it is safe to, deleting the participant
+(``nodes.common.StopSignals``).  Further SIGINTs are ignored: a terminal's
 Ctrl-C reaches the whole process group, and ``ros2 launch`` forwards its own
 SIGINT on top, so a node often gets two.  A Python-level handler cannot take
 the second one during interpreter finalization (Python then resets its handlers
@@ -24,7 +25,7 @@ import signal
 import sys
 from collections.abc import Callable
 
-__all__ = ["STOP_SIGNALS", "ignore_all", "ignore_repeats", "install_early"]
+__all__ = ["STOP_SIGNALS", "exit_now", "ignore_all", "ignore_repeats", "install_early"]
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -40,6 +41,28 @@ def ignore_all() -> None:
         signal.signal(sig, signal.SIG_IGN)
 
 
+def _flush_std() -> None:
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+
+
+def exit_now(status: int) -> None:
+    """End the process with ``status`` once it has released everything it holds.
+
+    The standard streams are flushed, then the process ends without the
+    interpreter's teardown: freeing every module of rclpy, numpy and scipy one
+    object at a time is CPU work, and the nodes of a run all stop together, so
+    on a small machine it would hold up the stop itself.  The caller has closed
+    its files and destroyed its ROS context (``nodes.common.release_ros``).
+    """
+    ignore_all()
+    _flush_std()
+    os._exit(status)
+
+
 def install_early(status: Callable[[int], int] = lambda _signum: 0) -> None:
     """Until the process installs its own: a stop signal ends it at once with
     ``status(signum)`` (nothing to clean up yet; see the module docstring).
@@ -50,11 +73,7 @@ def install_early(status: Callable[[int], int] = lambda _signum: 0) -> None:
 
     def _stop(signum, _frame):
         ignore_repeats()
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except (OSError, ValueError):
-                pass
+        _flush_std()
         os._exit(status(signum))
 
     for sig in STOP_SIGNALS:

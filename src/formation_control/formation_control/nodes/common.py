@@ -26,6 +26,8 @@ from formation_control.core.scenario import (
 
 __all__ = [
     "ConfigError",
+    "StopDuringBuild",
+    "StopSignals",
     "EXECUTORS",
     "qos_profile",
     "load_checked_scenario",
@@ -37,6 +39,7 @@ __all__ = [
     "run_nodes",
     "settle_heap",
     "wants_help",
+    "release_ros",
     "use_fastdds_profile",
     "FASTDDS_PROFILE",
 ]
@@ -174,49 +177,81 @@ def print_help(prog: str, summary: str, params: dict, stream=None) -> int:
     return 0
 
 
-class StopSignals:
-    """SIGINT/SIGTERM while spinning: resolve the run's future and let spinning end.
+class StopDuringBuild(BaseException):
+    """Raised by :class:`StopSignals` into the building of the nodes (not an ``Exception``:
+    no ``except Exception`` on the way may take it)."""
 
-    Nothing else happens in the handler: the context stays valid until every node
-    (with its timers and publishers) is destroyed, so no callback can publish into
-    a shut-down context (rclpy's own handlers shut the context down at once, from
-    the signal, while a callback may still be publishing: ``Failed to publish:
-    publisher's context is invalid``).
+
+class StopSignals:
+    """SIGINT/SIGTERM for :func:`run_nodes`.
+
+    While the nodes are built (:meth:`install`), the first stop signal raises
+    :class:`StopDuringBuild` where the main thread is; ``run_nodes`` then
+    destroys what exists and the ROS context, so the DDS participant leaves no
+    shared-memory port behind (a port whose owner died costs every later
+    participant that opens it a one-second health check).  While spinning
+    (:meth:`attach`) the handler only resolves the run's future: the context
+    stays valid until every node (with its timers and publishers) is destroyed,
+    so no callback can publish into a shut-down context (rclpy's own handlers
+    shut the context down at once, from the signal, while a callback may still
+    be publishing: ``Failed to publish: publisher's context is invalid``).
     """
 
     def __init__(self) -> None:
         self.received: int | None = None
         self._future = None
-        self._old: dict = {}
 
-    def install(self, future=None) -> None:
-        """Take the stop signals from now on; ``future`` (or a later :meth:`attach`) is
-        resolved by the first one."""
+    def install(self) -> None:
+        """Take the stop signals from now on (the nodes are being built)."""
         import signal
 
-        self._future = future
         for sig in STOP_SIGNALS:
-            self._old[sig] = signal.signal(sig, self._handler)
+            signal.signal(sig, self._handler)
 
     def attach(self, future) -> None:
-        """Resolve ``future`` on a stop signal (at once if one came already)."""
+        """The nodes spin: a stop signal (or one that came already) resolves ``future``."""
         self._future = future
         if self.received is not None and not future.done():
             future.set_result("signal")
 
     def _handler(self, signum, _frame) -> None:
-        if self.received is None:
+        first = self.received is None
+        if first:
             self.received = signum
             ignore_repeats()
-        if self._future is not None and not self._future.done():
+        if self._future is None:
+            if first:
+                raise StopDuringBuild
+        elif not self._future.done():
             self._future.set_result("signal")
 
     def stopping(self) -> None:
-        """After spinning: the process is ending already; further stop signals are
-        ignored (raising from a handler now would unwind through rclpy's C++
-        destructors: ``terminate called after throwing ... SystemExit``, abort).
-        A hung shutdown still ends with SIGKILL (``ros2 launch`` escalates to it)."""
+        """The process is ending already; further stop signals are ignored (raising
+        from a handler now would unwind through rclpy's C++ destructors:
+        ``terminate called after throwing ... SystemExit``, abort).  A hung
+        shutdown still ends with SIGKILL (``ros2 launch`` escalates to it)."""
         ignore_all()
+
+
+def release_ros(executor=None) -> None:
+    """After the nodes are destroyed: shut ``executor`` and the default context down and
+    destroy the context, which deletes the DDS participant (the other participants see
+    it leave at once, not when its lease runs out).  Nothing of ROS is left for the
+    interpreter's own teardown (:func:`formation_control.contract.signals.exit_now`)."""
+    import rclpy
+
+    if executor is not None:
+        try:
+            executor.shutdown()
+        except Exception:
+            pass
+    if rclpy.ok():
+        rclpy.try_shutdown()
+    gc.collect()  # nodes a stop left half-built hold the context until they are freed
+    try:
+        rclpy.get_default_context().destroy()
+    except Exception:
+        pass
 
 
 SPIN_SLICE = 0.1  # s: the Python signal handler runs between slices at the latest
@@ -239,33 +274,38 @@ def run_nodes(prog: str, build, args=None) -> int:
     """Common ``main``: init, ``build() -> (nodes, done_future)``, spin, clean shutdown.
 
     Configuration errors (:class:`ConfigError`) print one line on stderr and
-    return 2.  SIGINT/SIGTERM resolve the done future (:class:`StopSignals`),
-    so spinning ends normally, every node is destroyed, then the context is
-    shut down; the status is 0.
+    return 2.  A stop signal (SIGINT/SIGTERM) while the nodes are built stops
+    the building (:class:`StopSignals`); while they spin it resolves the done
+    future, so spinning ends normally.  Either way every node is destroyed, then
+    the context is shut down and destroyed (:func:`release_ros`); the status is 0.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
     use_fastdds_profile()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes = []
+    executor = None
     stop = StopSignals()
-    # from here on a stop signal is only recorded: the nodes are built completely (a
-    # SystemExit raised inside an import or an rclpy call would not be clean), then
-    # spinning ends at once and they are destroyed
-    stop.install()
+    stop.install()  # before rclpy.init: from here on the process holds a DDS participant
     try:
         try:
+            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
             nodes, done = build()
+            settle_heap()
+            executor = make_executor()
+            for n in nodes:
+                executor.add_node(n)
+            stop.attach(done)
         except ConfigError as exc:
+            stop.stopping()
             print(f"{prog}: error: {exc}", file=sys.stderr)
             return 2
-        settle_heap()
-        executor = make_executor()
-        for n in nodes:
-            executor.add_node(n)
-        stop.attach(done)
+        except BaseException:
+            stop.stopping()
+            if stop.received is None:
+                raise
+            return 0  # stopped while starting (whatever the signal interrupted)
         try:
             while rclpy.ok() and not done.done():
                 executor.spin_until_future_complete(done, timeout_sec=SPIN_SLICE)
@@ -283,5 +323,4 @@ def run_nodes(prog: str, build, args=None) -> int:
                 n.destroy_node()
             except Exception:
                 pass
-        if rclpy.ok():
-            rclpy.try_shutdown()
+        release_ros(executor)

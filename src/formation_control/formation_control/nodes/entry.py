@@ -2,10 +2,14 @@
 
 Importing a node module (rclpy, numpy, scipy) takes about a second; a SIGINT or
 SIGTERM in that time must still end the process with status 0 and no
-traceback.  Until :func:`~formation_control.nodes.common.run_nodes` spins, a
-stop signal raises ``SystemExit(0)`` (no traceback; ``finally`` blocks run;
-:func:`formation_control.contract.signals.install_early`); while spinning, it
-only asks the executor to stop (see ``common.StopSignals``).
+traceback.  Until :func:`~formation_control.nodes.common.run_nodes` takes the
+signals over, a stop signal ends the process at once with status 0
+(:func:`formation_control.contract.signals.install_early`: it has created
+nothing yet); from then on it stops the building of the nodes or their
+spinning, and they and the ROS context are destroyed (``common.StopSignals``).
+Once ``main`` has released its nodes, files and ROS context the process ends
+without the interpreter's teardown
+(:func:`~formation_control.contract.signals.exit_now`).
 """
 
 from __future__ import annotations
@@ -13,12 +17,14 @@ from __future__ import annotations
 import importlib
 import sys
 
-from formation_control.contract.signals import install_early
+from formation_control.contract.signals import exit_now, install_early
 
 
 def _run(module: str) -> int:
     install_early()
-    return importlib.import_module(f"formation_control.nodes.{module}").main()
+    status = importlib.import_module(f"formation_control.nodes.{module}").main()
+    exit_now(status)
+    return status  # not reached
 
 
 def robot() -> int:

@@ -77,7 +77,15 @@ from formation_control.contract.signals import STOP_SIGNALS, ignore_all, ignore_
 from formation_control.contract.topics import TOPIC_CLOCK, TOPIC_PHASE, TOPIC_SCHEDULE, topic_odom
 
 from .base import ConfigError, declare
-from .common import make_executor, print_help, settle_heap, use_fastdds_profile, wants_help
+from .common import (
+    StopDuringBuild,
+    make_executor,
+    print_help,
+    release_ros,
+    settle_heap,
+    use_fastdds_profile,
+    wants_help,
+)
 from .conversions import odom_from_cdr
 
 __all__ = ["RecorderNode", "main"]
@@ -135,7 +143,10 @@ def _rclpy_qos(q: Qos) -> QoSProfile:
 class RecorderNode(Node):
     """Records raw CDR messages into a rosbag2 MCAP bag; see the module docstring."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, stop_requested: Callable[[], bool] = lambda: False, **kwargs) -> None:
+        """``stop_requested()`` true (a stop signal while the node is built) ends the
+        build early: :class:`~.common.StopDuringBuild` before the bag exists (nothing to
+        record), else no more topics."""
         super().__init__("formation_recorder", **kwargs)
         try:
             declare(self, REC_PARAMS, common=False)
@@ -175,6 +186,8 @@ class RecorderNode(Node):
                 "parameters 'checkpoint_period' (0 < s <= 60) and 'reserve_mb' (>= 0) "
                 f"out of range: {period}, {reserve}"
             )
+        if stop_requested():
+            raise StopDuringBuild
         self.bag = BagRecorder(output, reserve_bytes=int(reserve * 2**20))
         self.bag.set_custom_data("recorder", "formation_recorder")
         self.counts = self.bag.counts  # topic -> messages written
@@ -202,6 +215,8 @@ class RecorderNode(Node):
             self._odom_robot = {topic_odom(name): name for name in d_ac}
         self.discover = not topics
         for topic in topics:
+            if stop_requested():
+                break
             if not self._try_subscribe(topic, None):
                 self._pending.add(topic)
         self._poll_timer = None
@@ -391,9 +406,6 @@ def main(args: list[str] | None = None) -> int:
         topics = {"topics": ([], "topics to record; empty = from scenario or discover")}
         return print_help("formation_recorder", summary, {**REC_PARAMS, **topics})
     use_fastdds_profile()
-    # Our own SIGINT/SIGTERM handlers: they only resolve the 'done' future, so spin
-    # returns normally and the bag is closed in the finally below.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     status = 0
     stopped: list[str] = []  # a stop signal before the node exists: stop right after
@@ -409,13 +421,19 @@ def main(args: list[str] | None = None) -> int:
         if wake is not None:
             wake()
 
+    # Our own SIGINT/SIGTERM handlers, from before rclpy.init (the DDS participant must
+    # be deleted, not left behind): they only resolve the 'done' future, so spin
+    # returns normally and the bag is closed in the finally below.
     for sig in STOP_SIGNALS:
         signal.signal(sig, on_signal)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     executor = None
     try:
         try:
-            node = RecorderNode()
+            node = RecorderNode(stop_requested=lambda: bool(stopped))
             executor = make_executor(node.get_parameter("executor").value)
+        except StopDuringBuild:
+            return 0
         except (RecorderError, OSError) as exc:
             print(f"formation_recorder: error: {exc}", file=sys.stderr)
             return 2
@@ -444,8 +462,7 @@ def main(args: list[str] | None = None) -> int:
                 print(f"formation_recorder: error closing bag: {exc}", file=sys.stderr)
                 status = 1
             node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        release_ros(executor)
     return status
 
 

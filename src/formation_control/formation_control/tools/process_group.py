@@ -18,6 +18,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .fastdds_shm import clean_zombie_shm
+
 __all__ = ["GRACE", "RECORDER_GRACE", "Child", "ProcessGroup", "executable"]
 
 PKG = "formation_control"
@@ -214,8 +216,10 @@ class ProcessGroup:
             if not signalled:
                 signalled = self.interrupt(targets, force=time.monotonic() > start + READY_WAIT)
             time.sleep(0.02)
+        killed = False
         for c in targets:
             if c.poll() is None:
+                killed = True
                 try:
                     c.proc.kill()
                 except ProcessLookupError:
@@ -230,6 +234,8 @@ class ProcessGroup:
                 c.returncode = c.proc.wait(timeout=5)
             except subprocess.TimeoutExpired:
                 pass
+        if killed:
+            clean_zombie_shm()  # what the killed participants left in /dev/shm
 
     def close(self) -> None:
         for c in self.children:
