@@ -95,4 +95,7 @@ else
     fi
     printf '%s\n' "$build_hash" > "$build_stamp"
 fi
+# byte-compile the package (only what changed): every node process imports it, and
+# with PYTHONDONTWRITEBYTECODE set Python would compile it again in each one
+python -m compileall -q -j 0 src/formation_control/formation_control > /dev/null
 log "done"
