@@ -199,13 +199,25 @@ def remove_namespaces(names: list[str]) -> None:
         subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
+def _emulator_alive(pid: int) -> bool:
+    """Is ``pid`` a running (not zombie) linkemu process?"""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            state = fh.read().rsplit(")", 1)[1].split()[0]
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            cmdline = fh.read()
+    except OSError:
+        return False
+    return state not in ("Z", "X") and b"linkemu" in cmdline
+
+
 def cleanup_stale() -> list[str]:
     """Remove ``<NS_PREFIX><pid>-*`` namespaces whose emulator process is gone."""
     out = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
     stale = []
     for line in out.splitlines():
         m = re.match(rf"({NS_PREFIX}(\d+)-\S+)", line.strip())
-        if m and not os.path.exists(f"/proc/{m.group(2)}"):
+        if m and not _emulator_alive(int(m.group(2))):
             stale.append(m.group(1))
     remove_namespaces(stale)
     return stale
@@ -323,8 +335,14 @@ def _parent_death_signal() -> None:
         pass
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # noqa: D102 - one line, exit 2, no usage block
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        sys.exit(2)
+
+
 def _args(argv):
-    p = argparse.ArgumentParser(prog="linkemu", description=__doc__.split("\n\n")[0])
+    p = _Parser(prog="linkemu", description=__doc__.split("\n\n")[0])
     p.add_argument("--hosts", default="", help="comma-separated host names (namespaces)")
     p.add_argument("--delay-ms", type=float, default=0.0, help="one-way delay [ms] (default 0)")
     p.add_argument("--loss", type=float, default=0.0, help="loss probability per frame copy")

@@ -242,7 +242,8 @@ def run_fleet(
     link = ["--bridge"] if bridge else ["--delay-ms", repr(delay * 1e3), "--loss", repr(loss)]
     switch = subprocess.Popen(
         [sys.executable, str(LINKEMU), "--hosts", ",".join(cmds), *link, "--seed", str(seed)]
-        + ["--duration", repr(timeout + 30.0), "--counters", str(out / "counters.json")],
+        + ["--duration", repr(timeout + 30.0), "--counters", str(out / "counters.json")]
+        + ["--cleanup-stale"],  # namespaces of emulators that were SIGKILLed
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -309,8 +310,14 @@ def run_fleet(
     return run
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # noqa: D102 - one line, exit 2, no usage block
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        sys.exit(2)
+
+
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="netfleet", description=__doc__.split("\n\n")[0])
+    p = _Parser(prog="netfleet", description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", type=Path, default=HERE.parent / "config" / "paper_scenario.yaml")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--rate", type=float, default=None)
