@@ -310,6 +310,17 @@ class Switch:
                         break
                     self._ingress(src, frame, now)
 
+    def drain(self) -> None:
+        """Deliver the frames still on the wire (each at its due time, at most one delay
+        from now): frames a host sent before the switch stopped are not lost, as on a
+        real link (the last ones are often the participants' goodbyes)."""
+        while self.queue:
+            due, port, frame = self.queue.popleft()
+            wait = due - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+            self._deliver(port, frame)
+
     def counters(self) -> dict:
         forwarded = sum(c["tx"] for c in self.count.values())
         dropped = sum(c["dropped"] for c in self.count.values())
@@ -336,7 +347,7 @@ def _parent_death_signal() -> None:
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # noqa: D102 - one line, exit 2, no usage block
+    def error(self, message: str):  # one line, exit 2, no usage block
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         sys.exit(2)
 
@@ -398,6 +409,7 @@ def main(argv=None) -> int:
         switch = Switch(fds, delay=a.delay_ms * 1e-3, loss=a.loss, seed=a.seed)
         print("ready " + json.dumps({"hosts": info}), flush=True)
         switch.run(deadline)
+        switch.drain()
     finally:
         for fd in fds.values():
             os.close(fd)

@@ -300,7 +300,7 @@ def run_fleet(
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # noqa: D102 - one line, exit 2, no usage block
+    def error(self, message: str):  # one line, exit 2, no usage block
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         sys.exit(2)
 

@@ -7,7 +7,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -55,29 +54,41 @@ def _participant(env) -> subprocess.Popen:
     return p
 
 
-def _ours(before: set[str]) -> set[str]:
-    return {n for n in os.listdir(SHM_DIR) if n.startswith("fastrtps_")} - before
+def _owned_shm(pid: int) -> set[str]:
+    """The /dev/shm segments and ports of process ``pid``'s participant: those whose lock
+    file it has open (it also maps other participants' files, to write to them)."""
+    names = set()
+    for line in open(f"/proc/{pid}/maps", encoding="utf-8", errors="replace"):
+        path = line.split(None, 5)[-1].strip()
+        if path.startswith(f"{SHM_DIR}/fastrtps_"):
+            names.add(path.rsplit("/", 1)[1])
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith(f"{SHM_DIR}/fastrtps_"):
+            names.add(target.rsplit("/", 1)[1])
+    locks = {n for n in names if n.endswith("_el")}
+    return locks | {n[:-3] for n in locks}
 
 
 def test_a_killed_participants_files_are_removed_a_live_ones_kept(ros_env):
     if not SHM_DIR.is_dir():
         pytest.skip(f"{SHM_DIR} is absent: no shared-memory transport here")
-    clean_zombie_shm()
-    before = {n for n in os.listdir(SHM_DIR) if n.startswith("fastrtps_")}
     live = _participant(ros_env.env())
     try:
-        live_files = _ours(before)
         killed = _participant(ros_env.env())
-        killed_files = _ours(before | live_files)
-        assert killed_files, "the participant made no shared-memory files"
+        live_files = _owned_shm(live.pid)
+        killed_files = _owned_shm(killed.pid)
+        assert live_files and killed_files, "no shared-memory files: nothing to test"
         killed.send_signal(signal.SIGKILL)
         killed.wait()
-        time.sleep(0.1)
-        assert killed_files <= _ours(before), "SIGKILL left nothing behind: nothing to test"
+        left = {f for f in killed_files if (SHM_DIR / f).exists()}
+        assert left, "SIGKILL left nothing behind: nothing to test"
         assert clean_zombie_shm() >= 1
-        left = _ours(before)
-        assert not left & killed_files, "the killed participant's files are still there"
-        assert live_files <= left, "a live participant's files were removed"
+        assert not {f for f in killed_files if (SHM_DIR / f).exists()}, "zombie files left"
+        assert all((SHM_DIR / f).exists() for f in live_files), "a live participant's file went"
     finally:
         live.kill()
         live.wait()

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-import linkemu  # noqa: E402
+import linkemu
 
 BROADCAST = b"\xff" * 6
 IPV4, ARP = b"\x08\x00", b"\x08\x06"

@@ -189,47 +189,86 @@ class StopSignals:
     :class:`StopDuringBuild` where the main thread is; ``run_nodes`` then
     destroys what exists and the ROS context, so the DDS participant leaves no
     shared-memory port behind (a port whose owner died costs every later
-    participant that opens it a one-second health check).  While spinning
-    (:meth:`attach`) the handler only resolves the run's future: the context
-    stays valid until every node (with its timers and publishers) is destroyed,
-    so no callback can publish into a shut-down context (rclpy's own handlers
-    shut the context down at once, from the signal, while a callback may still
-    be publishing: ``Failed to publish: publisher's context is invalid``).
+    participant that opens it a one-second health check).  A finalizer
+    (``__del__``) cannot pass an exception on: Python prints it as "Exception
+    ignored in ..." with a traceback and goes on, so while building, such a
+    swallowed stop is silenced and raised again 5 ms later (SIGALRM), outside
+    the finalizer.  While spinning (:meth:`attach`) the handler only resolves
+    the run's future: the context stays valid until every node (with its timers
+    and publishers) is destroyed, so no callback can publish into a shut-down
+    context (rclpy's own handlers shut the context down at once, from the
+    signal, while a callback may still be publishing: ``Failed to publish:
+    publisher's context is invalid``).
     """
+
+    RETRY = 0.005  # s until a stop swallowed by a finalizer is raised again
 
     def __init__(self) -> None:
         self.received: int | None = None
         self._future = None
+        self._building = False  # a stop may be raised into the building
+        self._installed = False
+        self._hook = sys.unraisablehook
 
     def install(self) -> None:
         """Take the stop signals from now on (the nodes are being built)."""
         import signal
 
+        self._building = self._installed = True
+        self._hook = sys.unraisablehook
+        sys.unraisablehook = self._unraisable
+        signal.signal(signal.SIGALRM, self._interrupt_build)
         for sig in STOP_SIGNALS:
             signal.signal(sig, self._handler)
 
     def attach(self, future) -> None:
         """The nodes spin: a stop signal (or one that came already) resolves ``future``."""
+        self._end_building()
         self._future = future
         if self.received is not None and not future.done():
             future.set_result("signal")
 
-    def _handler(self, signum, _frame) -> None:
+    def _end_building(self) -> None:
+        import signal
+
+        self._building = False
+        if self._installed:
+            self._installed = False
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, signal.SIG_IGN)
+            sys.unraisablehook = self._hook
+
+    def _handler(self, signum, frame) -> None:
         first = self.received is None
         if first:
             self.received = signum
             ignore_repeats()
-        if self._future is None:
-            if first:
-                raise StopDuringBuild
-        elif not self._future.done():
-            self._future.set_result("signal")
+        if self._future is not None:
+            if not self._future.done():
+                self._future.set_result("signal")
+        elif first:
+            self._interrupt_build(signum, frame)
+
+    def _interrupt_build(self, _signum, _frame) -> None:
+        if self._building:
+            self._building = False  # once: run_nodes's cleanup must not be interrupted
+            raise StopDuringBuild
+
+    def _unraisable(self, info) -> None:
+        if isinstance(info.exc_value, StopDuringBuild) and self._installed:
+            import signal
+
+            self._building = True
+            signal.setitimer(signal.ITIMER_REAL, self.RETRY)
+            return
+        self._hook(info)
 
     def stopping(self) -> None:
         """The process is ending already; further stop signals are ignored (raising
         from a handler now would unwind through rclpy's C++ destructors:
         ``terminate called after throwing ... SystemExit``, abort).  A hung
         shutdown still ends with SIGKILL (``ros2 launch`` escalates to it)."""
+        self._end_building()
         ignore_all()
 
 
@@ -287,9 +326,9 @@ def run_nodes(prog: str, build, args=None) -> int:
     nodes = []
     executor = None
     stop = StopSignals()
-    stop.install()  # before rclpy.init: from here on the process holds a DDS participant
     try:
         try:
+            stop.install()  # before rclpy.init: from then on the process holds a participant
             rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
             nodes, done = build()
             settle_heap()

@@ -19,7 +19,7 @@ import os
 import re
 from pathlib import Path
 
-__all__ = ["SHM_DIR", "clean_zombie_shm"]
+__all__ = ["SHM_DIR", "clean_zombie_shm", "zombie_locks"]
 
 SHM_DIR = Path("/dev/shm")
 _LOCK = re.compile(r"^fast(?:rtps|dds)_(?:port\d{1,5}|[0-9a-z]{16})(_el|_sl)$")
@@ -36,20 +36,23 @@ def _held(path: Path) -> bool:
     return False
 
 
+def zombie_locks(directory: Path = SHM_DIR) -> list[str]:
+    """The lock files in ``directory`` (one per segment or port) that no live process holds."""
+    try:
+        names = os.listdir(directory)
+    except OSError:
+        return []
+    return sorted(n for n in names if _LOCK.match(n) and not _held(directory / n))
+
+
 def clean_zombie_shm(directory: Path = SHM_DIR) -> int:
     """Delete the segments and ports of ``directory`` whose lock no live process holds.
 
     Returns how many segments and ports were removed.  Files of live
     participants are never touched (their locks are held).
     """
-    try:
-        names = os.listdir(directory)
-    except OSError:
-        return 0
     removed = 0
-    for name in names:
-        if not _LOCK.match(name) or _held(directory / name):
-            continue
+    for name in zombie_locks(directory):
         base = name[:-3]
         for victim in (name, base, f"sem.{base}_mutex"):
             try:

@@ -1,0 +1,74 @@
+"""nodes/common.py StopSignals: a stop while the nodes are built ends the process at once,
+cleanly (exit 0, no traceback), and deletes its DDS participant (no /dev/shm files left).
+
+The stop is sent from inside the build, at a chosen place, by the process itself
+(``os.kill``), so the moment is exact: in plain code, and inside a finalizer
+(``__del__``), where Python cannot pass the exception on and would print
+"Exception ignored in ..." with a traceback.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import pytest
+
+from formation_control.tools.fastdds_shm import SHM_DIR, zombie_locks
+
+_PROGRAM = """
+import os, signal, sys, time
+from formation_control.nodes.common import run_nodes
+
+where = sys.argv[1]
+
+class Finalized:
+    def __del__(self):
+        if where == "finalizer":
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # the handler runs in here
+
+def build():
+    import rclpy
+    node = rclpy.create_node("stop_probe")
+    print("built-started", flush=True)
+    if where == "code":
+        os.kill(os.getpid(), signal.SIGINT)
+    Finalized()  # freed at once: __del__ runs
+    for _ in range(500):  # 5 s of building that a stop must cut short
+        time.sleep(0.01)
+    print("build finished", flush=True)
+    return [node], None
+
+t0 = time.monotonic()
+status = run_nodes("stop_probe", build)
+print(f"status {status} after {time.monotonic() - t0:.2f} s", flush=True)
+sys.exit(status)
+"""
+
+
+def _zombies() -> set[str]:
+    return set(zombie_locks(SHM_DIR))
+
+
+@pytest.mark.parametrize("where", ["code", "finalizer"])
+def test_a_stop_while_building_ends_cleanly_and_deletes_the_participant(ros_env, where):
+    before = _zombies()
+    start = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-c", _PROGRAM, where],
+        env=ros_env.env(),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    wall = time.monotonic() - start
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    assert "built-started" in out, out
+    assert "build finished" not in out, out  # the building was cut short
+    assert "Traceback" not in out and "Exception ignored" not in out, out
+    assert wall < 30, out
+    time.sleep(0.1)
+    assert not (_zombies() - before), "the participant left its shared-memory files"
