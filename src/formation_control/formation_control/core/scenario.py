@@ -3,7 +3,8 @@ exosystems, gains and schedule for any number of robots (docs/scenario.md).
 
 :func:`load_scenario` validates everything on load and raises
 :class:`ScenarioError` whose message is one line naming the offending key.
-One cohesive thing, the schema and its validation, hence one module.
+One cohesive thing, the schema and its validation, hence one module; the
+bounded YAML reading (and :class:`ScenarioError`) is :mod:`.scenario_yaml`.
 """
 
 from __future__ import annotations
@@ -18,12 +19,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from .exosystem import ExosystemError, check_assumptions, phi_matrix
 from .graph import Graph, GraphError
 from .parametrization import Parametrization, make_parametrization
 from .sampling import log_every
+from .scenario_yaml import MAX_FILE_BYTES, ScenarioError, _short, _yaml_document
 
 __all__ = [
     "Scenario",
@@ -41,16 +42,11 @@ SCHEMA = "formation_control/scenario/v1"
 # Limits on what a scenario (and the tools' --rate/--duration) may ask for.  They
 # keep a hostile or mistyped file from exhausting memory or time before validation
 # can say what is wrong; the shipped scenarios are a few kB, 1 kHz, 40 s.
-MAX_FILE_BYTES = 1 << 20  # scenario file size
-MAX_YAML_DEPTH = 32  # nesting of YAML collections
 MAX_EXPR_CHARS = 100  # an arithmetic expression such as "pi/2"
 MAX_NAME_CHARS = 64  # robot names: topic, node and log-file names stay valid
 MAX_RATE = 1e5  # Hz, control and log rates
 MAX_DURATION = 1e5  # s, simulated duration and event times
-
-
-class ScenarioError(ValueError):
-    """Invalid scenario; ``str(err)`` is one line that names the key."""
+# MAX_FILE_BYTES and MAX_YAML_DEPTH (file size, YAML nesting): .scenario_yaml
 
 
 # --------------------------------------------------------------------------- specs
@@ -199,12 +195,6 @@ def _num(value: Any, key: str) -> float:
     if not math.isfinite(x):
         raise ScenarioError(f"{key}: must be finite (got {value!r})")
     return x
-
-
-def _short(value: Any, limit: int = 40) -> str:
-    """``repr(value)``, cut to ``limit`` characters (error lines stay one short line)."""
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _bounded(x: float, key: str, upper: float, unit: str) -> float:
@@ -550,68 +540,6 @@ def parse_scenario(doc: Any, source: str = "<scenario>") -> Scenario:
     )
 
 
-class _Refused(yaml.MarkedYAMLError):
-    """A YAML feature a scenario may not use (alias, duplicate key, deep nesting)."""
-
-
-class _ScenarioLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` without aliases, duplicate keys or deep nesting.
-
-    Aliases are refused rather than expanded: a few lines of nested aliases
-    expand to gigabytes ("billion laughs"), and a scenario has no use for them.
-    A duplicate key would silently keep only the last value.
-    """
-
-    _depth = 0
-
-    def compose_node(self, parent, index):
-        if self.check_event(yaml.AliasEvent):
-            mark = self.peek_event().start_mark
-            raise _Refused(problem="YAML aliases (*name) are not allowed", problem_mark=mark)
-        if self._depth >= MAX_YAML_DEPTH:
-            mark = self.peek_event().start_mark
-            raise _Refused(problem=f"nested deeper than {MAX_YAML_DEPTH} levels", problem_mark=mark)
-        self._depth += 1
-        try:
-            return super().compose_node(parent, index)
-        finally:
-            self._depth -= 1
-
-    def construct_mapping(self, node, deep=False):
-        seen = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=True)
-            try:
-                duplicate = key in seen
-            except TypeError:
-                duplicate = False  # unhashable: PyYAML reports it below
-            if duplicate:
-                raise _Refused(
-                    problem=f"duplicate key {_short(key)}", problem_mark=key_node.start_mark
-                )
-            if not isinstance(key, (list, dict)):
-                seen.add(key)
-        return super().construct_mapping(node, deep)
-
-
-def _yaml_document(text: str, source: str) -> Any:
-    """Parse ``text`` with :class:`_ScenarioLoader`; errors are one-line ScenarioErrors."""
-    try:
-        doc = yaml.load(text, Loader=_ScenarioLoader)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(err, "problem", None) or "invalid YAML"
-        kind = "refused YAML" if isinstance(err, _Refused) else "broken YAML"
-        raise ScenarioError(f"{source}: {kind}{where}: {problem}") from None
-    except (ValueError, RecursionError, MemoryError) as err:  # e.g. an int of 5000 digits
-        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
-        raise ScenarioError(f"{source}: unreadable YAML value: {first}") from None
-    if doc is None:
-        raise ScenarioError(f"{source}: the file is empty")
-    return doc
-
-
 def parse_scenario_text(text: str, source: str = "<scenario>") -> Scenario:
     """Parse and validate a scenario's YAML text (the file's content, e.g. from a bag)."""
     if len(text.encode("utf-8", "surrogatepass")) > MAX_FILE_BYTES:
@@ -630,7 +558,7 @@ def load_scenario(path: str | Path) -> Scenario:
 
     Refused before parsing: a directory or missing path, more than
     :data:`MAX_FILE_BYTES`, text that is not UTF-8; while parsing: YAML aliases,
-    duplicate keys, nesting deeper than :data:`MAX_YAML_DEPTH`.
+    duplicate keys, nesting deeper than :data:`.scenario_yaml.MAX_YAML_DEPTH`.
     """
     p = Path(path)
     if p.is_dir():
