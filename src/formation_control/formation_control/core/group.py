@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from . import model
-from .controller import AutoGain, Controller, ControllerState
+from .autogain import AutoGain
+from .controller import Controller, ControllerState
 from .exosystem import phi_matrix, sylvester_T, transition
 from .scenario import Scenario
 

@@ -70,7 +70,7 @@ class RobotSpec:
     H: np.ndarray  # (m, m)
     N: np.ndarray  # (m, 2)
     K_Z: np.ndarray  # (2, 2)
-    Gamma: np.ndarray | None  # (p, p); None: Gamma auto (core/controller.AutoGain)
+    Gamma: np.ndarray | None  # (p, p); None: Gamma auto (core/autogain.AutoGain)
     eta0: np.ndarray
     zeta0: np.ndarray
     xi_hat0: np.ndarray
