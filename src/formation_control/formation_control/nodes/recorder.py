@@ -42,11 +42,14 @@ free space falls below it while recording, it stops recording, closes the bag
 in the reserve (``custom_data.recording_stopped`` says why), logs one error
 line and exits with status 0: the run goes on without a recorder and its
 analysis reports the bag's early end.
+
+One cohesive thing, the recording node (subscriptions, log time, ``/tf``,
+stopping) and its ``main``, hence one module; what it derives before it
+subscribes (``d_ac``, message classes, QoS) is :mod:`.recorder_inputs`.
 """
 
 from __future__ import annotations
 
-import importlib
 import signal
 import sys
 import time
@@ -59,12 +62,10 @@ from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
-from rosbags.interfaces import Qos
 
 from formation_control.bag.cdr import cdr_stamp, cdr_string
-from formation_control.bag.topics import contract_topic, make_qos
+from formation_control.bag.topics import contract_topic
 from formation_control.bag.writer import (
     RESERVE_BYTES,
     BagRecorder,
@@ -87,6 +88,7 @@ from .common import (
     wants_help,
 )
 from .conversions import odom_from_cdr
+from .recorder_inputs import adapted_qos, d_ac_of, msg_class, rclpy_qos
 
 __all__ = ["RecorderNode", "main"]
 
@@ -103,41 +105,6 @@ REC_PARAMS = {
     "checkpoint_period": (0.5, "wall seconds between bag checkpoints (flush + metadata.yaml)"),
     "reserve_mb": (RESERVE_BYTES / 2**20, "MiB of free space kept; recording stops below it"),
 }
-
-
-def _d_ac_of(path: str) -> dict[str, float]:
-    """``{robot name: d_ac}`` of a scenario (the front point's offset, eq. (4))."""
-    from formation_control.core.scenario import ScenarioError, load_scenario
-
-    try:
-        sc = load_scenario(path)
-    except (ScenarioError, OSError) as exc:
-        raise RecorderError(f"scenario {path}: {exc}") from None
-    return {r.name: float(r.d_ac) for r in sc.robots}
-
-
-def _msg_class(msgtype: str):
-    pkg, sub, name = msgtype.split("/")
-    return getattr(importlib.import_module(f"{pkg}.{sub}"), name)
-
-
-def _rclpy_qos(q: Qos) -> QoSProfile:
-    from rosbags.interfaces import QosDurability, QosReliability
-
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=max(1000, q.depth),  # never shallower than the publisher; absorbs bursts
-        reliability=(
-            ReliabilityPolicy.BEST_EFFORT
-            if q.reliability == QosReliability.BEST_EFFORT
-            else ReliabilityPolicy.RELIABLE
-        ),
-        durability=(
-            DurabilityPolicy.TRANSIENT_LOCAL
-            if q.durability == QosDurability.TRANSIENT_LOCAL
-            else DurabilityPolicy.VOLATILE
-        ),
-    )
 
 
 class RecorderNode(Node):
@@ -210,7 +177,7 @@ class RecorderNode(Node):
         self._odom_robot: dict[str, str] = {}  # odom topic -> robot, for /tf
         self._tf_early: list[tuple[str, bytes, int]] = []  # odometry before the schedule
         if scenario:
-            d_ac = _d_ac_of(scenario)
+            d_ac = d_ac_of(scenario)
             self.tf = TfFromOdometry(self.bag, d_ac)
             self._odom_robot = {topic_odom(name): name for name in d_ac}
         self.discover = not topics
@@ -238,9 +205,9 @@ class RecorderNode(Node):
             if not graph_types:
                 return False
             msgtype = graph_types[0]
-            qos = self._adapted_qos(topic)
+            qos = adapted_qos(self.get_publishers_info_by_topic(topic))
         try:
-            cls = _msg_class(msgtype)
+            cls = msg_class(msgtype)
         except (ImportError, AttributeError, ValueError):
             self.get_logger().warning(f"not recording {topic}: no Python module for {msgtype}")
             self._pending.discard(topic)
@@ -252,21 +219,8 @@ class RecorderNode(Node):
             self._pending.discard(topic)
             return True
         callback = self._make_callback(topic)
-        self._subs[topic] = self.create_subscription(
-            cls, topic, callback, _rclpy_qos(qos), raw=True
-        )
+        self._subs[topic] = self.create_subscription(cls, topic, callback, rclpy_qos(qos), raw=True)
         return True
-
-    def _adapted_qos(self, topic: str) -> Qos:
-        infos = self.get_publishers_info_by_topic(topic)
-        reliable = bool(infos) and all(
-            i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos
-        )
-        transient = bool(infos) and all(
-            i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos
-        )
-        depth = max((i.qos_profile.depth for i in infos), default=10)
-        return make_qos(depth, reliable=reliable, transient_local=transient)
 
     def _select_clock(self) -> None:
         if self.get_parameter("use_sim_time").value:
