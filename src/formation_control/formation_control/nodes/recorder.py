@@ -65,12 +65,12 @@ from rclpy.parameter import Parameter
 from rclpy.task import Future
 
 from formation_control.bag.cdr import cdr_stamp, cdr_string
+from formation_control.bag.tf import TfFromOdometry
 from formation_control.bag.topics import contract_topic
 from formation_control.bag.writer import (
     RESERVE_BYTES,
     BagRecorder,
     RecorderError,
-    TfFromOdometry,
     topics_from_scenario,
 )
 from formation_control.contract.schedule import Schedule
