@@ -498,6 +498,50 @@ def test_recorder_subprocess_stops_on_finished(tmp_path):
 
 
 @pytest.mark.ros
+def test_discovered_topic_qos_is_compatible_with_every_publisher():
+    """A topic outside the contract is recorded reliable / transient-local only if every
+    publisher offers it, as deep as the deepest; the subscription never shallower than 1000."""
+    from types import SimpleNamespace
+
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+    from rosbags.interfaces import QosDurability, QosReliability
+
+    from formation_control.nodes.recorder_inputs import adapted_qos, rclpy_qos
+
+    def pub(reliable, transient, depth):
+        return SimpleNamespace(
+            qos_profile=SimpleNamespace(
+                reliability=ReliabilityPolicy.RELIABLE
+                if reliable
+                else ReliabilityPolicy.BEST_EFFORT,
+                durability=(
+                    DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE
+                ),
+                depth=depth,
+            )
+        )
+
+    both = adapted_qos([pub(True, True, 5), pub(True, True, 20)])
+    assert (both.reliability, both.durability, both.depth) == (
+        QosReliability.RELIABLE,
+        QosDurability.TRANSIENT_LOCAL,
+        20,
+    )
+    mixed = adapted_qos([pub(True, True, 5), pub(False, False, 1)])
+    assert (mixed.reliability, mixed.durability, mixed.depth) == (
+        QosReliability.BEST_EFFORT,
+        QosDurability.VOLATILE,
+        5,
+    )
+    none = adapted_qos([])
+    assert (none.reliability, none.depth) == (QosReliability.BEST_EFFORT, 10)
+    sub = rclpy_qos(both)
+    assert sub.depth == 1000 and sub.reliability == ReliabilityPolicy.RELIABLE
+    assert sub.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert rclpy_qos(make_qos(5000)).depth == 5000
+
+
+@pytest.mark.ros
 @pytest.mark.parametrize(
     "args, message",
     [
