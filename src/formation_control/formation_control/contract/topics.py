@@ -59,6 +59,12 @@ __all__ = [
     "view_topics",
     "odom_readers",
     "expected_subscribers",
+    "NODE_PLANT",
+    "NODE_CONTROLLER",
+    "NODE_EXOSYSTEM",
+    "NODE_SUPERVISOR",
+    "node_path",
+    "publisher_node",
 ]
 
 MODES = ("lockstep", "realtime")
@@ -249,6 +255,48 @@ def edge_topics(n_edges: int) -> list[str]:
 def view_topics(robot_names: Iterable[str]) -> list[str]:
     """The visualizer's 3D view: the markers and a path per robot."""
     return [TOPIC_MARKERS] + [topic_path(name) for name in robot_names]
+
+
+# ------------------------------------------------------------ who publishes
+# The node names of a run (formation_demo, ros2 launch and ``ros2 run`` keep them:
+# contract/processes.py gives a robot's process the namespace /<robot>, nothing
+# renames a node); the nodes take their names from here.
+NODE_PLANT = "plant"  # in the namespace /<robot>
+NODE_CONTROLLER = "controller"  # in the namespace /<robot>
+NODE_EXOSYSTEM = "formation_exosystem"
+NODE_SUPERVISOR = "formation_supervisor"
+
+
+def node_path(name: str, namespace: str = "") -> str:
+    """Fully qualified node name: ``node_path("plant", "/robot_1") == "/robot_1/plant"``
+    (``namespace`` absolute, ``""`` or ``"/"`` for the root)."""
+    return f"{namespace.rstrip('/')}/{name}"
+
+
+def publisher_node(sc: Scenario, topic: str) -> str | None:
+    """The one node that publishes ``topic`` in a run of ``sc`` (the ``publisher`` column
+    of :data:`TOPICS`), or ``None`` for a topic that no formation node reads.
+
+    Per-step topics and estimates: plant i (odom, edges it is the positive end
+    of), controller i (control, estimates), the exosystem (disturbances); the
+    schedule, the phase and ``/clock``: the supervisor.  The recorder and the
+    visualizer only read these topics.
+    """
+    if topic in (TOPIC_SCHEDULE, TOPIC_PHASE, TOPIC_CLOCK):
+        return node_path(NODE_SUPERVISOR)
+    g = sc.graph
+    for l in range(g.n_edges):
+        if topic == topic_edge(l):
+            return node_path(NODE_PLANT, f"/{sc.robots[int(g.positive[l])].name}")
+    for r in sc.robots:
+        ns = f"/{r.name}"
+        if topic == topic_odom(r.name):
+            return node_path(NODE_PLANT, ns)
+        if topic in (topic_control(r.name), topic_estimates(r.name)):
+            return node_path(NODE_CONTROLLER, ns)
+        if topic == topic_disturbance(r.name):
+            return node_path(NODE_EXOSYSTEM)
+    return None
 
 
 # --------------------------------------------------------------- graph counts

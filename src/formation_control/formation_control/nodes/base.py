@@ -1,4 +1,5 @@
-"""Base class of the formation nodes: parameters, schedule/phase, start barrier, drops."""
+"""Base class of the formation nodes: parameters, schedule/phase, start barrier, drops,
+foreign publishers (:class:`~.guard.PublisherGuard`)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from formation_control.contract.topics import QOS_LATCHED, TOPIC_PHASE, TOPIC_SC
 from formation_control.core.scenario import Scenario
 
 from .common import ConfigError, check_mode, load_checked_scenario, qos_profile, resolve_rate
+from .guard import PublisherGuard
 
 WAIT_LOG_PERIOD = 3.0  # s between "waiting for ..." lines before the start
 
@@ -105,10 +107,18 @@ class FormationNode(Node):
         self._barrier_pubs: list[tuple] = []
         self._barrier_timer = None
         self._warned: dict[str, float] = {}
+        self.guard = PublisherGuard(self, self.sc)  # foreign publishers of what it reads
         latched = qos_profile(QOS_LATCHED)
         self.create_subscription(String, TOPIC_SCHEDULE, self._on_schedule, latched)
         self.create_subscription(String, TOPIC_PHASE, self._on_phase, latched)
         self._wait_timer = self.create_timer(WAIT_LOG_PERIOD, self._log_waiting, clock=self._steady)
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
+        """rclpy's, with the guard's ``matched`` check on a contract topic (nodes/guard.py)."""
+        events = self.guard.subscription_events(topic)
+        if events is not None and kwargs.get("event_callbacks") is None:
+            kwargs["event_callbacks"] = events
+        return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
 
     # ------------------------------------------------------------------ waiting
     def topic_source(self, topic: str) -> str:
@@ -227,7 +237,7 @@ class FormationNode(Node):
 
     def report(self) -> None:
         """Counters printed at shutdown."""
-        self.get_logger().info(f"shutdown: dropped={self.dropped}")
+        self.get_logger().info(f"shutdown: dropped={self.dropped} foreign={self.guard.foreign}")
 
 
 __all__ = ["FormationNode", "declare", "ConfigError"]

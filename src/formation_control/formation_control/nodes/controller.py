@@ -22,6 +22,7 @@ from std_msgs.msg import Float64MultiArray
 
 from formation_control.contract.timing import step_index
 from formation_control.contract.topics import (
+    NODE_CONTROLLER,
     frame_base,
     topic_control,
     topic_edge,
@@ -42,7 +43,7 @@ class ControllerNode(RobotNode):
     """Controller i: eq. (23) from its own odom and its incident edges only."""
 
     def __init__(self, robot_id: str, scenario: Scenario | None = None, **kwargs):
-        super().__init__("controller", robot_id, scenario, **kwargs)
+        super().__init__(NODE_CONTROLLER, robot_id, scenario, **kwargs)
         inc = self.graph.incident_edges(self.i)
         self.edges = [l for l, _ in inc]
         self.signs = [float(s) for _, s in inc]
@@ -120,7 +121,8 @@ class ControllerNode(RobotNode):
 
     def report(self) -> None:
         self.get_logger().info(
-            f"shutdown at step {self.k - 1}: dropped={self.dropped} stale={self.stale}"
+            f"shutdown at step {self.k - 1}: dropped={self.dropped} stale={self.stale} "
+            f"foreign={self.guard.foreign}"
         )
 
 

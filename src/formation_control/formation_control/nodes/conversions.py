@@ -3,6 +3,9 @@
 Every ``*_from_msg`` returns ``None`` when any value is non-finite (or the
 message is otherwise unusable); the caller then logs a throttled warning,
 counts the message as dropped and ignores it.  NaN never enters a node's state.
+A decoded sample beyond the scenario's plausibility bounds
+(:func:`formation_control.core.plausibility.bounds`) is dropped the same way
+(:func:`implausible` says why).
 
 Stamps carry the integer step ``k`` of the discrete-time scheme
 (:mod:`formation_control.contract.timing`: ``stamp = k / rate``, back
@@ -29,6 +32,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from formation_control.bag.cdr import cdr_stamp
 from formation_control.contract.timing import stamp_step, step_stamp
 from formation_control.contract.topics import FRAME_WORLD, frame_base, frame_front
+from formation_control.core.plausibility import Bounds
 
 __all__ = [
     "step_to_time",
@@ -50,6 +54,7 @@ __all__ = [
     "odom_from_cdr",
     "edge_from_cdr",
     "wrench_from_cdr",
+    "implausible",
 ]
 
 ESTIMATES_LABEL = "xi_hat@step="
@@ -343,3 +348,32 @@ def wrench_from_cdr(data: bytes, rate: float):
     if not (_isfinite(a) and _isfinite(b)):
         return None
     return WrenchSample(stamp_step(sec, nsec, rate), (a, b))
+
+
+# --------------------------------------------------------------- plausibility
+def _beyond(values: tuple, limit: float) -> float | None:
+    for v in values:
+        if not -limit <= v <= limit:
+            return v
+    return None
+
+
+def implausible(s: OdomSample | EdgeSample | WrenchSample, b: Bounds) -> str | None:
+    """Why sample ``s`` is beyond the plausibility bounds ``b``, or ``None`` if it is not.
+
+    Odometry: ``x_A, y_A`` against ``b.position``, ``ν = (v_f, v_a)`` against
+    ``b.speed`` (the yaw is any angle); edge: ``z_l`` (eq. (5)) against
+    ``b.position``, ``ż_l`` against ``b.speed``; wrench (u or d): force and
+    torque against ``b.wrench``.  Comparisons only.
+    """
+    if isinstance(s, WrenchSample):
+        checks = ((s.value, b.wrench, "force/torque", "N"),)
+    elif isinstance(s, EdgeSample):
+        checks = ((s.z, b.position, "relative position", "m"), (s.zdot, b.speed, "speed", "/s"))
+    else:
+        checks = ((s.q[:2], b.position, "position", "m"), (s.nu, b.speed, "speed", "/s"))
+    for values, limit, what, unit in checks:
+        v = _beyond(values, limit)
+        if v is not None:
+            return f"{what} {v:.3g} beyond the plausibility bound {limit:.3g} {unit}"
+    return None

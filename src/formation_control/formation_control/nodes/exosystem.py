@@ -23,6 +23,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from formation_control.contract.timing import step_index
 from formation_control.contract.topics import (
+    NODE_EXOSYSTEM,
     QOS_CLOCK,
     QOS_DATA,
     TOPIC_CLOCK,
@@ -44,9 +45,7 @@ EXO_PARAMS = {"window": (200, "lockstep: steps the exosystem may run ahead of th
 
 class ExosystemNode(FormationNode):
     def __init__(self, scenario: Scenario | None = None, **kwargs):
-        super().__init__(
-            "formation_exosystem", scenario=scenario, extra_params=EXO_PARAMS, **kwargs
-        )
+        super().__init__(NODE_EXOSYSTEM, scenario=scenario, extra_params=EXO_PARAMS, **kwargs)
         self.window = int(self.params["window"])
         if not 1 <= self.window < 1000:
             raise ConfigError(

@@ -24,6 +24,7 @@ from nav_msgs.msg import Odometry
 from formation_control.contract.timing import step_index
 from formation_control.contract.topics import (
     FRAME_WORLD,
+    NODE_PLANT,
     frame_base,
     frame_front,
     topic_control,
@@ -53,7 +54,7 @@ class PlantNode(RobotNode):
     """Plant i: RK4 integration of (2) and the edges whose positive end is i."""
 
     def __init__(self, robot_id: str, scenario: Scenario | None = None, **kwargs):
-        super().__init__("plant", robot_id, scenario, **kwargs)
+        super().__init__(NODE_PLANT, robot_id, scenario, **kwargs)
         i, g, name = self.i, self.graph, robot_id
         self.owned = [(l, int(g.negative[l])) for l in range(g.n_edges) if int(g.positive[l]) == i]
         self.neighbours = sorted({j for _, j in self.owned})

@@ -20,10 +20,12 @@ from formation_control.contract.topics import (
 )
 from formation_control.core.group import RobotGroup
 from formation_control.core.kernel import RobotKernel
+from formation_control.core.plausibility import bounds
 from formation_control.core.scenario import Scenario, ScenarioError
 
 from .base import FormationNode
 from .common import ConfigError, qos_profile
+from .conversions import implausible
 
 __all__ = ["RobotNode", "IntraProcess", "ROBOT_PARAMS", "CATCH_UP_S", "QOS"]
 
@@ -67,6 +69,7 @@ class RobotNode(FormationNode):
         )
         self.link: IntraProcess | None = None  # set by build_robot when intra_process
         self.graph = self.sc.graph
+        self.bounds = bounds(self.sc)  # plausibility limits of the decoded samples
         self.log: dict[str, list] = {}
 
     def topic_source(self, topic: str) -> str:
@@ -98,10 +101,14 @@ class RobotNode(FormationNode):
         self.stepping.start()
 
     def decode(self, decoder, msg: bytes, topic: str):
-        """``decoder(msg, rate)``, or ``None`` after counting the message as dropped."""
+        """``decoder(msg, rate)``, or ``None`` after counting the message as dropped (malformed,
+        non-finite, or beyond the scenario's plausibility bounds)."""
         got = decoder(msg, self.step_rate)
         if got is None:
             self.drop(topic)
+        elif (why := implausible(got, self.bounds)) is not None:
+            self.drop(topic, why)
+            return None
         return got
 
     @property

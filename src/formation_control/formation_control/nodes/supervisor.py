@@ -31,6 +31,7 @@ from std_msgs.msg import Float64MultiArray, String
 from formation_control.contract.schedule import Schedule
 from formation_control.contract.timing import step_index
 from formation_control.contract.topics import (
+    NODE_SUPERVISOR,
     QOS_CLOCK,
     QOS_DATA,
     QOS_LATCHED,
@@ -56,9 +57,7 @@ SUP_PARAMS = {
 
 class SupervisorNode(FormationNode):
     def __init__(self, scenario: Scenario | None = None, **kwargs):
-        super().__init__(
-            "formation_supervisor", scenario=scenario, extra_params=SUP_PARAMS, **kwargs
-        )
+        super().__init__(NODE_SUPERVISOR, scenario=scenario, extra_params=SUP_PARAMS, **kwargs)
         sc = self.sc
         dur = float(self.params["duration"])
         if dur < 0 or dur != dur:
@@ -90,6 +89,8 @@ class SupervisorNode(FormationNode):
                 lambda m, n=n: self._on_estimates(n, m),
                 qos_profile(QOS_DATA),
             )
+        # the supervisor reports foreign publishers on every per-step topic of the run
+        self.guard.watch(self.expected)
         self.started = False
         self.announced: list[str] = []
         self.clock_step = -1

@@ -185,7 +185,9 @@ class VisualizerNode(FormationNode):
             self.pub_paths[i].publish(path)
 
     def report(self) -> None:
-        self.get_logger().info(f"shutdown: {self.frames} frames, dropped={self.dropped}")
+        self.get_logger().info(
+            f"shutdown: {self.frames} frames, dropped={self.dropped} foreign={self.guard.foreign}"
+        )
 
 
 def main(args=None) -> int:

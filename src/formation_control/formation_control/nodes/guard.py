@@ -1,0 +1,128 @@
+"""Foreign publishers: who else publishes on the topics a node reads (docs/threat_model.md).
+
+The topic contract names the one node that publishes each topic of a run
+(:func:`formation_control.contract.topics.publisher_node`).  A
+:class:`PublisherGuard` compares it with the ROS graph
+(``get_publishers_info_by_topic``) whenever one of the node's subscriptions is
+matched with a publisher (the subscription's ``matched`` event) and on a
+steady 0.5 s timer (which also catches a publisher whose node name reached the
+graph after the match, and the topics a node watches without subscribing: the
+supervisor watches every per-step topic of the run).  Each foreign endpoint is
+logged once, with its node and topic, and counted (``foreign``, printed at
+shutdown).  Foreign is
+
+* an endpoint of any other node;
+* a second endpoint under the owner's node name (a process claiming the
+  owner's name: the owner has one publisher per topic);
+* an endpoint whose participant announced no ROS node name for
+  ``UNNAMED_GRACE`` s (a plain DDS writer; a ROS node's name follows its
+  endpoints within a fraction of a second).
+
+It detects and names; it does not refuse a foreign message: rclpy 7.1.6 gives
+a callback no publisher identity (docs/threat_model.md).  Nothing
+here runs per message.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+from typing import NamedTuple
+
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
+
+from formation_control.contract.topics import node_path, publisher_node
+from formation_control.core.scenario import Scenario
+
+__all__ = ["PublisherGuard", "ForeignPublisher", "CHECK_PERIOD", "UNNAMED_GRACE"]
+
+CHECK_PERIOD = 0.5  # s, steady clock
+UNNAMED_GRACE = 2.0  # s an endpoint may stay without a node name before it is reported
+_UNKNOWN = "_NODE_NAME_UNKNOWN_"
+
+
+class ForeignPublisher(NamedTuple):
+    """One reported endpoint: topic, its node (``namespace/name``), why, when (monotonic)."""
+
+    topic: str
+    node: str
+    why: str
+    gid: bytes
+    seen_at: float
+
+
+class PublisherGuard:
+    """Watches the publishers of ``node``'s contract topics (module doc)."""
+
+    def __init__(self, node, sc: Scenario, period: float = CHECK_PERIOD) -> None:
+        self.node = node
+        self.sc = sc
+        self.expected: dict[str, str] = {}  # topic -> the owner's node path
+        self.owner_gid: dict[str, bytes] = {}  # topic -> the owner's (first) endpoint
+        self.known: set[tuple[str, bytes]] = set()  # (topic, gid) judged already
+        self.unnamed: dict[tuple[str, bytes], float] = {}  # first seen without a name
+        self.found: list[ForeignPublisher] = []
+        self.timer = node.create_timer(
+            period, self.check, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
+
+    @property
+    def foreign(self) -> int:
+        """Foreign endpoints reported so far."""
+        return len(self.found)
+
+    def watch(self, topics: Iterable[str]) -> None:
+        """Watch ``topics`` (those with an owner in the contract; others are ignored)."""
+        for topic in topics:
+            owner = publisher_node(self.sc, topic)
+            if owner is not None:
+                self.expected[topic] = owner
+
+    def subscription_events(self, topic: str) -> SubscriptionEventCallbacks | None:
+        """Event callbacks for a subscription on ``topic``: a check when it is matched
+        (``None`` if ``topic`` has no owner in the contract).  Watches ``topic``."""
+        self.watch([topic])
+        if topic not in self.expected:
+            return None
+        return SubscriptionEventCallbacks(matched=lambda _status: self.check_topic(topic))
+
+    def check(self) -> None:
+        for topic in self.expected:
+            self.check_topic(topic)
+
+    def check_topic(self, topic: str) -> None:
+        owner = self.expected[topic]
+        try:
+            infos = self.node.get_publishers_info_by_topic(topic)
+        except Exception:  # the context is shutting down
+            return
+        for info in infos:
+            gid = bytes(info.endpoint_gid)
+            key = (topic, gid)
+            if key in self.known:
+                continue
+            now = time.monotonic()
+            if info.node_name == _UNKNOWN:
+                first = self.unnamed.setdefault(key, now)
+                if now - first < UNNAMED_GRACE:
+                    continue  # a ROS node's name is on its way
+                name, why = "(no ROS node name)", f"no node name for {UNNAMED_GRACE:g} s"
+            else:
+                name = node_path(info.node_name, info.node_namespace)
+                if name == owner and topic not in self.owner_gid:
+                    self.owner_gid[topic] = gid
+                    self.known.add(key)
+                    continue
+                why = "a second publisher under the owner's name" if name == owner else "not"
+            self.known.add(key)
+            self.unnamed.pop(key, None)
+            self._report(ForeignPublisher(topic, name, why, gid, now), owner)
+
+    def _report(self, f: ForeignPublisher, owner: str) -> None:
+        self.found.append(f)
+        detail = f"expected only {owner}" if f.why == "not" else f"{f.why}; expected {owner}"
+        self.node.get_logger().warning(
+            f"foreign publisher on {f.topic}: node {f.node} ({detail}; {self.foreign} foreign "
+            "so far; its plausible messages are not refused)"
+        )
