@@ -5,9 +5,10 @@ The topic contract names the one node that publishes each topic of a run
 :class:`PublisherGuard` compares it with the ROS graph
 (``get_publishers_info_by_topic``) whenever one of the node's subscriptions is
 matched with a publisher (the subscription's ``matched`` event) and on a
-steady 0.5 s timer (which also catches a publisher whose node name reached the
-graph after the match, and the topics a node watches without subscribing: the
-supervisor watches every per-step topic of the run).  Each foreign endpoint is
+steady 0.5 s timer (the topics a node watches without subscribing: the
+supervisor watches every per-step topic of the run); while an endpoint's node
+name has not reached the graph yet (it travels apart from the endpoint), every
+50 ms.  Each foreign endpoint is
 logged once, with its node and topic, and counted (``foreign``, printed at
 shutdown).  Foreign is
 
@@ -35,10 +36,11 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from formation_control.contract.topics import node_path, publisher_node
 from formation_control.core.scenario import Scenario
 
-__all__ = ["PublisherGuard", "ForeignPublisher", "CHECK_PERIOD", "UNNAMED_GRACE"]
+__all__ = ["PublisherGuard", "ForeignPublisher", "CHECK_PERIOD", "UNNAMED_GRACE", "RETRY_PERIOD"]
 
 CHECK_PERIOD = 0.5  # s, steady clock
 UNNAMED_GRACE = 2.0  # s an endpoint may stay without a node name before it is reported
+RETRY_PERIOD = 0.05  # s between checks while an endpoint's node name is not in the graph yet
 _UNKNOWN = "_NODE_NAME_UNKNOWN_"
 
 
@@ -63,9 +65,11 @@ class PublisherGuard:
         self.known: set[tuple[str, bytes]] = set()  # (topic, gid) judged already
         self.unnamed: dict[tuple[str, bytes], float] = {}  # first seen without a name
         self.found: list[ForeignPublisher] = []
-        self.timer = node.create_timer(
-            period, self.check, clock=Clock(clock_type=ClockType.STEADY_TIME)
-        )
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.timer = node.create_timer(period, self.check, clock=steady)
+        # while an endpoint waits for its node name: a check every RETRY_PERIOD
+        self.retry = node.create_timer(RETRY_PERIOD, self._retry, clock=steady)
+        self.retry.cancel()
 
     @property
     def foreign(self) -> int:
@@ -87,6 +91,11 @@ class PublisherGuard:
             return None
         return SubscriptionEventCallbacks(matched=lambda _status: self.check_topic(topic))
 
+    def _retry(self) -> None:
+        self.check()
+        if not self.unnamed:
+            self.retry.cancel()
+
     def check(self) -> None:
         for topic in self.expected:
             self.check_topic(topic)
@@ -106,6 +115,8 @@ class PublisherGuard:
             if info.node_name == _UNKNOWN:
                 first = self.unnamed.setdefault(key, now)
                 if now - first < UNNAMED_GRACE:
+                    if self.retry.is_canceled():
+                        self.retry.reset()
                     continue  # a ROS node's name is on its way
                 name, why = "(no ROS node name)", f"no node name for {UNNAMED_GRACE:g} s"
             else:

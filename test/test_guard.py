@@ -1,0 +1,327 @@
+"""Issue #11 item 2: plausibility bounds and foreign publishers (docs/threat_model.md).
+
+* The bounds (core/plausibility.py) leave every sample of a legitimate run far
+  inside: the paper's scenario and generated ones, at 1 kHz over the t = 0
+  transient, and the paper's 40 s with the mismatch.
+* A rogue publisher of absurd values (1e6) on ``/formation/edge_1`` and
+  ``/robot_1/disturbance`` during a lockstep run: every rogue message is
+  dropped and the run is bitwise equal to an undisturbed one; the guards name it.
+* A rogue of plausible values next to real ``formation_robot`` and
+  ``formation_supervisor`` processes is named in their log within 1 s of its
+  first publish (its messages are not refused: no per-message identity).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "src" / "formation_control"
+SCENARIO = ROOT / "config" / "paper_scenario.yaml"
+RUN_S = 1.0  # simulated seconds of the in-process runs
+
+
+# ----------------------------------------------------------------------- bounds
+def _maxima(sc, duration: float, full_rate: bool) -> dict[str, float]:
+    from formation_control.core.simulation import simulate_sampled
+
+    if full_rate:
+        sc.log_rate = sc.rate  # every step: the t = 0 peaks are single steps
+    r = simulate_sampled(sc, duration=duration)
+    d_ac = np.array([rb.d_ac for rb in sc.robots])
+    phi = r.q[..., 2]
+    front = r.q[..., :2] + d_ac[None, :, None] * np.stack([np.cos(phi), np.sin(phi)], -1)
+    z = np.einsum("jl,tjk->tlk", np.asarray(sc.graph.incidence), front)
+    return {
+        "position": max(float(np.abs(r.q[..., :2]).max()), float(np.abs(z).max())),
+        "speed": float(np.abs(r.nu).max()),
+        "wrench": max(float(np.abs(r.u).max()), float(np.abs(r.d).max())),
+    }
+
+
+def test_paper_bounds_and_margin():
+    from formation_control.core.plausibility import bounds, length_scale
+    from formation_control.core.scenario import load_scenario
+
+    sc = load_scenario(SCENARIO)
+    b = bounds(sc)
+    assert length_scale(sc) == pytest.approx(1 + 8 + np.hypot(5, 5) + 5)
+    assert (b.position, b.speed) == (100 * length_scale(sc), 1000 * length_scale(sc))
+    assert b.wrench == pytest.approx(100 * 50 * length_scale(sc))
+    assert max(b.position, b.speed, b.wrench) < 1e6  # the issue's rogue value is refused
+    for key, peak in _maxima(sc, 40.0, full_rate=False).items():  # the mismatch included
+        assert peak < getattr(b, key) / 10, (key, peak)
+    for key, peak in _maxima(load_scenario(SCENARIO), 2.0, full_rate=True).items():
+        assert peak < getattr(b, key) / 10, (key, peak)
+
+
+@pytest.mark.parametrize("seed", [0, 9, 20, 27])  # the tightest of seeds 0-29 in speed/wrench
+def test_generated_scenarios_stay_inside(seed):
+    from formation_control.core.generator import generate_scenario
+    from formation_control.core.plausibility import bounds
+    from formation_control.core.scenario import parse_scenario
+
+    sc = parse_scenario(generate_scenario(seed))
+    b = bounds(sc)
+    for key, peak in _maxima(sc, 2.0, full_rate=True).items():
+        assert peak < getattr(b, key) / 10, (seed, key, peak, b)
+
+
+def test_implausible_names_the_bound():
+    from formation_control.core.plausibility import Bounds
+    from formation_control.nodes import conversions as cv
+
+    b = Bounds(position=100.0, speed=10.0, wrench=50.0)
+    assert cv.implausible(cv.EdgeSample(0, (99.0, -99.0), (9.0, -9.0)), b) is None
+    assert cv.implausible(cv.OdomSample(0, (1.0, 2.0, 1e9), (0.0, 0.0)), b) is None  # any yaw
+    why = cv.implausible(cv.EdgeSample(0, (1e6, 0.0), (0.0, 0.0)), b)
+    assert why == "relative position 1e+06 beyond the plausibility bound 100 m"
+    assert "speed -11" in cv.implausible(cv.OdomSample(0, (0.0, 0.0, 0.0), (0.0, -11.0)), b)
+    assert "force/torque" in cv.implausible(cv.WrenchSample(0, (0.0, 51.0)), b)
+    assert cv.implausible(cv.WrenchSample(0, (-50.0, 50.0)), b) is None
+
+
+def test_publisher_node_from_the_contract():
+    from formation_control.contract.topics import node_path, publisher_node
+    from formation_control.core.scenario import load_scenario
+
+    sc = load_scenario(SCENARIO)
+    assert publisher_node(sc, "/formation/edge_1") == "/robot_2/plant"  # B[1, 0] = +1
+    assert publisher_node(sc, "/robot_3/odom") == "/robot_3/plant"
+    assert publisher_node(sc, "/robot_3/control") == "/robot_3/controller"
+    assert publisher_node(sc, "/robot_3/estimates") == "/robot_3/controller"
+    assert publisher_node(sc, "/robot_3/disturbance") == "/formation_exosystem"
+    assert publisher_node(sc, "/formation/phase") == "/formation_supervisor"
+    assert publisher_node(sc, "/formation/edge_7") is None
+    assert publisher_node(sc, "/formation/markers") is None  # nobody in the run reads it
+    assert node_path("x", "/") == node_path("x", "") == "/x"
+
+
+# ------------------------------------------------------------ rogue: in process
+class Rogue:
+    """An rclpy node publishing one value on an edge and a disturbance topic, sweeping
+    the step stamps 0..K so that every step of the run gets rogue samples."""
+
+    def __init__(self, sc, value: float, edge: str, disturbance: str, control: str | None = None):
+        import rclpy
+        from geometry_msgs.msg import WrenchStamped
+        from nav_msgs.msg import Odometry
+
+        from formation_control.contract.topics import QOS_DATA
+        from formation_control.nodes import conversions as cv
+        from formation_control.nodes.common import qos_profile
+
+        self.node = rclpy.create_node("rogue", namespace="/intruder")
+        qos = qos_profile(QOS_DATA)
+        self.rate, self.K = sc.rate, int(round(RUN_S * sc.rate))
+        self.value = value
+        self.pubs = [
+            (self.node.create_publisher(Odometry, edge, qos), "edge"),
+            (self.node.create_publisher(WrenchStamped, disturbance, qos), "wrench"),
+        ]
+        if control:
+            self.pubs.append((self.node.create_publisher(WrenchStamped, control, qos), "wrench"))
+        self.edge = cv.OdomCodec("robot_1/front", "robot_2/front")
+        self.wrench = cv.WrenchCodec("robot_1/base_link")
+        self.sent = {topic: 0 for topic in (p.topic_name for p, _ in self.pubs)}
+        self.first_publish: float | None = None
+        self.k = 0
+        self.timer = None
+
+    def matched(self) -> bool:
+        """The edge and the disturbance reach a subscriber (a control, only a recorder)."""
+        return all(p.get_subscription_count() >= 1 for p, _ in self.pubs[:2])
+
+    def start(self, period: float = 0.005, burst: int = 5) -> None:
+        from rclpy.clock import Clock, ClockType
+
+        def tick():
+            if not self.matched():
+                return
+            for _ in range(burst):
+                k = self.k % (self.K + 1)
+                v = self.value
+                for p, kind in self.pubs:
+                    if kind == "edge":
+                        p.publish(self.edge.edge(k, self.rate, (v, 0.5 * v), (0.01, 0.0)))
+                    else:
+                        p.publish(self.wrench.encode(k, self.rate, (v, 0.1 * v)))
+                    self.sent[p.topic_name] += 1
+                if self.first_publish is None:
+                    self.first_publish = time.monotonic()
+                self.k += 1
+
+        self.timer = self.node.create_timer(
+            period, tick, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
+
+
+def _logs(nodes) -> dict[str, bytes]:
+    """Every logged sample of every robot node, as the bytes of its float64 array."""
+    return {
+        f"{name}:{key}": np.asarray(values, dtype=float).tobytes()
+        for name, n in nodes.items()
+        for key, values in getattr(n, "log", {}).items()
+    }
+
+
+@pytest.fixture(scope="module")
+def rclpy_ctx(ros_env):
+    import rclpy
+
+    from formation_control.nodes.common import use_fastdds_profile
+
+    use_fastdds_profile()
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+def test_absurd_rogue_is_dropped_and_the_run_unchanged(rclpy_ctx):
+    from formation_control.core.scenario import load_scenario
+    from formation_control.nodes.inprocess import destroy, run_inprocess
+
+    sc0, clean, _, ok = run_inprocess(str(SCENARIO), duration=RUN_S, timeout=120)
+    assert ok
+    reference = _logs(clean)
+    assert all(n.dropped == 0 and n.guard.foreign == 0 for n in clean.values())
+    destroy(clean)
+
+    rogue = Rogue(load_scenario(SCENARIO), 1e6, "/formation/edge_1", "/robot_1/disturbance")
+    rogue.start()
+    try:
+        _, nodes, _, ok = run_inprocess(
+            str(SCENARIO), duration=RUN_S, timeout=120, extra_nodes=[rogue.node]
+        )
+        assert ok
+        got = _logs(nodes)
+        ctrl, plant, sup = (nodes[k] for k in ("robot_1/controller", "robot_1/plant", "supervisor"))
+        sent = dict(rogue.sent)
+        print(
+            f"\nrogue messages sent {sent}; dropped: controller {ctrl.dropped}, "
+            f"plant {plant.dropped}"
+        )
+        assert sent["/formation/edge_1"] > 100 and sent["/robot_1/disturbance"] > 100
+        # edge_1's negative end is robot_1: its controller reads the edge over DDS
+        assert ctrl.dropped == sent["/formation/edge_1"]
+        assert plant.dropped == sent["/robot_1/disturbance"]
+        others = [n for k, n in nodes.items() if k not in ("robot_1/controller", "robot_1/plant")]
+        assert all(n.dropped == 0 for n in others)
+        assert len(got) == len(reference) > 0
+        assert got == reference  # bitwise: every logged q, nu, u, d, xi of every node
+        for node, topics in (
+            (ctrl, {"/formation/edge_1"}),
+            (plant, {"/robot_1/disturbance"}),
+            (sup, {"/formation/edge_1", "/robot_1/disturbance"}),
+        ):
+            assert {f.topic for f in node.guard.found} == topics
+            assert {f.node for f in node.guard.found} == {"/intruder/rogue"}
+        assert all(n.guard.foreign == 0 for n in others if n is not sup)
+        destroy(nodes)
+    finally:
+        rogue.node.destroy_node()
+
+
+# ------------------------------------------------------- rogue: other processes
+def _start(exe_module: str, ros_args: list[str], env) -> tuple[subprocess.Popen, list]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", exe_module, "--ros-args", *ros_args],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    lines: list[tuple[float, str]] = []
+
+    def read():
+        for line in proc.stderr:
+            lines.append((time.monotonic(), line.rstrip()))
+
+    threading.Thread(target=read, daemon=True).start()
+    return proc, lines
+
+
+def _wait_line(lines, pattern: str, timeout: float) -> tuple[float, str] | None:
+    rx = re.compile(pattern)
+    deadline = time.monotonic() + timeout
+    while True:
+        for t, line in list(lines):
+            if rx.search(line):
+                return t, line
+        if time.monotonic() >= deadline:
+            return None
+        time.sleep(0.01)
+
+
+def test_plausible_rogue_is_named_within_one_second(rclpy_ctx, ros_env):
+    from formation_control.core.scenario import load_scenario
+    from formation_control.nodes.common import make_executor
+
+    env = ros_env.env(PYTHONPATH=str(PKG) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    scen = f"scenario:={SCENARIO}"
+    robot, robot_log = _start(
+        "formation_control.nodes.robot", ["-r", "__ns:=/robot_1", "-p", scen], env
+    )
+    sup, sup_log = _start("formation_control.nodes.supervisor", ["-p", scen], env)
+    sc = load_scenario(SCENARIO)
+    ex = make_executor()
+    rogue = None
+    try:
+        # both processes up: the robot waits for the schedule, the supervisor for the graph
+        for log in (robot_log, sup_log):
+            assert _wait_line(log, r"waiting for", 60.0), log
+        # plausible values: what a robot near the formation would report
+        rogue = Rogue(sc, 8.1, "/formation/edge_1", "/robot_1/disturbance", "/robot_1/control")
+        appeared = time.monotonic()  # its publishers exist from here on
+        ex.add_node(rogue.node)
+        rogue.start(period=0.05, burst=1)
+        deadline = time.monotonic() + 20.0
+        while rogue.first_publish is None and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.01)
+        t0 = rogue.first_publish
+        assert t0 is not None, "the robot's subscriptions never matched the rogue"
+        found = {}
+        for name, log, topic in (
+            ("controller", robot_log, "/formation/edge_1"),
+            ("plant", robot_log, "/robot_1/disturbance"),
+            ("supervisor", sup_log, "/formation/edge_1"),
+            ("supervisor", sup_log, "/robot_1/control"),  # read by nobody but the recorder
+        ):
+            end = time.monotonic() + 5.0
+            hit = None
+            while hit is None and time.monotonic() < end:
+                ex.spin_once(timeout_sec=0.01)
+                hit = _wait_line(
+                    log, rf"foreign publisher on {re.escape(topic)}: node /intruder/rogue", 0.0
+                )
+            assert hit is not None, (name, topic, [line for _, line in log][-10:])
+            found[(name, topic)] = hit[0]
+        print(
+            f"\nrogue appeared -> first publish {t0 - appeared:.3f} s; -> log line [s]: "
+            + ", ".join(f"{n} {t}: {h - appeared:.3f}" for (n, t), h in found.items())
+        )
+        # within 1 s of its appearance in the graph (so of its first publish, too)
+        assert max(found.values()) - appeared < 1.0, found
+    finally:
+        if rogue is not None:
+            ex.remove_node(rogue.node)
+            rogue.node.destroy_node()
+        for proc in (robot, sup):
+            proc.send_signal(signal.SIGINT)
+        for proc in (robot, sup):
+            proc.wait(timeout=30)
+    # the shutdown lines count the rogue's endpoints
+    assert _wait_line(robot_log, r"\[robot_1\.controller\]: shutdown at step .* foreign=1", 5)
+    assert _wait_line(robot_log, r"\[robot_1\.plant\]: shutdown: dropped=0 foreign=1", 5)
+    assert _wait_line(sup_log, r"shutdown: dropped=0 foreign=3", 5), sup_log[-5:]
