@@ -319,8 +319,15 @@ def test_plausible_rogue_is_named_within_one_second(rclpy_ctx, ros_env):
             rogue.node.destroy_node()
         for proc in (robot, sup):
             proc.send_signal(signal.SIGINT)
-        for proc in (robot, sup):
-            proc.wait(timeout=30)
+        hung = []
+        for proc, log in ((robot, robot_log), (sup, sup_log)):
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+                hung.append([line for _, line in log][-6:])
+        assert not hung, hung
     # the shutdown lines count the rogue's endpoints
     assert _wait_line(robot_log, r"\[robot_1\.controller\]: shutdown at step .* foreign=1", 5)
     assert _wait_line(robot_log, r"\[robot_1\.plant\]: shutdown: dropped=0 foreign=1", 5)
