@@ -189,6 +189,7 @@ def rclpy_ctx(ros_env):
 
 def test_absurd_rogue_is_dropped_and_the_run_unchanged(rclpy_ctx):
     from formation_control.core.scenario import load_scenario
+    from formation_control.nodes.common import make_executor
     from formation_control.nodes.inprocess import destroy, run_inprocess
 
     sc0, clean, _, ok = run_inprocess(str(SCENARIO), duration=RUN_S, timeout=120)
@@ -199,6 +200,7 @@ def test_absurd_rogue_is_dropped_and_the_run_unchanged(rclpy_ctx):
 
     rogue = Rogue(load_scenario(SCENARIO), 1e6, "/formation/edge_1", "/robot_1/disturbance")
     rogue.start()
+    nodes = {}
     try:
         _, nodes, _, ok = run_inprocess(
             str(SCENARIO), duration=RUN_S, timeout=120, extra_nodes=[rogue.node]
@@ -206,6 +208,19 @@ def test_absurd_rogue_is_dropped_and_the_run_unchanged(rclpy_ctx):
         assert ok
         got = _logs(nodes)
         ctrl, plant, sup = (nodes[k] for k in ("robot_1/controller", "robot_1/plant", "supervisor"))
+        # the rogue stops; what it sent last is still in flight: let it arrive
+        rogue.timer.cancel()
+        ex = make_executor()
+        for n in (ctrl, plant, rogue.node):
+            ex.add_node(n)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and (
+            ctrl.dropped < rogue.sent["/formation/edge_1"]
+            or plant.dropped < rogue.sent["/robot_1/disturbance"]
+        ):
+            ex.spin_once(timeout_sec=0.05)
+        for n in (ctrl, plant, rogue.node):
+            ex.remove_node(n)
         sent = dict(rogue.sent)
         print(
             f"\nrogue messages sent {sent}; dropped: controller {ctrl.dropped}, "
@@ -227,8 +242,8 @@ def test_absurd_rogue_is_dropped_and_the_run_unchanged(rclpy_ctx):
             assert {f.topic for f in node.guard.found} == topics
             assert {f.node for f in node.guard.found} == {"/intruder/rogue"}
         assert all(n.guard.foreign == 0 for n in others if n is not sup)
-        destroy(nodes)
     finally:
+        destroy(nodes)
         rogue.node.destroy_node()
 
 
