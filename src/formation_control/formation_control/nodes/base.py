@@ -108,6 +108,9 @@ class FormationNode(Node):
         self._barrier_timer = None
         self._warned: dict[str, float] = {}
         self.guard = PublisherGuard(self, self.sc)  # foreign publishers of what it reads
+        # the subscriptions rclpy made before the guard existed (with use_sim_time, the
+        # time source's /clock, from Node.__init__): the guard's steady check covers them
+        self.guard.watch(self.__dict__.get("_early_topics", []))
         latched = qos_profile(QOS_LATCHED)
         self.create_subscription(String, TOPIC_SCHEDULE, self._on_schedule, latched)
         self.create_subscription(String, TOPIC_PHASE, self._on_phase, latched)
@@ -115,7 +118,11 @@ class FormationNode(Node):
 
     def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
         """rclpy's, with the guard's ``matched`` check on a contract topic (nodes/guard.py)."""
-        events = self.guard.subscription_events(topic)
+        guard = self.__dict__.get("guard")
+        if guard is None:  # rclpy's own, from Node.__init__ (see __init__)
+            self.__dict__.setdefault("_early_topics", []).append(topic)
+            return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
+        events = guard.subscription_events(topic)
         if events is not None and kwargs.get("event_callbacks") is None:
             kwargs["event_callbacks"] = events
         return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)

@@ -272,16 +272,28 @@ class StopSignals:
         ignore_all()
 
 
+RELEASE_TIMEOUT = 5.0  # s: a ROS teardown still running then is hung
+
+
 def release_ros(executor=None) -> None:
     """After the nodes are destroyed: shut ``executor`` and the default context down and
     destroy the context, which deletes the DDS participant (the other participants see
     it leave at once, not when its lease runs out).  Nothing of ROS is left for the
-    interpreter's own teardown (:func:`formation_control.contract.signals.exit_now`)."""
+    interpreter's own teardown (:func:`formation_control.contract.signals.exit_now`).
+
+    A teardown that hangs (seen rarely, inside rclpy after the nodes were destroyed)
+    prints every thread's stack and ends the process with status 1 after
+    :data:`RELEASE_TIMEOUT` s (``faulthandler``: it works while a C call holds the
+    GIL), instead of waiting for the launch system's SIGKILL.
+    """
+    import faulthandler
+
     import rclpy
 
+    faulthandler.dump_traceback_later(RELEASE_TIMEOUT, exit=True)
     if executor is not None:
         try:
-            executor.shutdown()
+            executor.shutdown(timeout_sec=0.5)
         except Exception:
             pass
     if rclpy.ok():
@@ -291,6 +303,7 @@ def release_ros(executor=None) -> None:
         rclpy.get_default_context().destroy()
     except Exception:
         pass
+    faulthandler.cancel_dump_traceback_later()
 
 
 SPIN_SLICE = 0.1  # s: the Python signal handler runs between slices at the latest
