@@ -203,6 +203,16 @@ def test_wrong_parameter_type_is_one_line_and_exit_2():
     ], proc.stderr
 
 
+def _param_set(node: str, name: str, value: str, env: dict, timeout: float = 30.0):
+    """``ros2 param set`` once the node is discovered (each ``ros2`` call is a new
+    participant that discovers the graph afresh: "Node not found" until it has)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        got = _ros2("param", "set", "--no-daemon", node, name, value, env=env)
+        if "Node not found" not in got.stderr or time.monotonic() > deadline:
+            return got
+
+
 def _param(node: str, name: str, env: dict, timeout: float = 30.0) -> str:
     """``ros2 param get`` once the node is discovered."""
     deadline = time.monotonic() + timeout
@@ -225,7 +235,7 @@ def test_node_keyed_params_file_read_only_parameters_and_waiting_log(tmp_path):
         # the node-keyed entries reach /robot_1/plant and /robot_1/controller
         assert "Double value is: 0.04" in _param("/robot_1/plant", "stale_age", env)
         assert "Double value is: 0.04" in _param("/robot_1/controller", "stale_age", env)
-        refused = _ros2("param", "set", "--no-daemon", "/robot_1/plant", "rate", "500.0", env=env)
+        refused = _param_set("/robot_1/plant", "rate", "500.0", env)
         assert "read-only" in refused.stdout + refused.stderr, refused.stdout + refused.stderr
         assert "Double value is: 0.0" in _param("/robot_1/plant", "rate", env)
         # alone, it says what it waits for, every few seconds
