@@ -266,13 +266,26 @@ class StopSignals:
     def stopping(self) -> None:
         """The process is ending already; further stop signals are ignored (raising
         from a handler now would unwind through rclpy's C++ destructors:
-        ``terminate called after throwing ... SystemExit``, abort).  A hung
-        shutdown still ends with SIGKILL (``ros2 launch`` escalates to it)."""
+        ``terminate called after throwing ... SystemExit``, abort).  A teardown
+        still running after :data:`RELEASE_TIMEOUT` s prints every thread's stack
+        and ends with status 1 (:func:`watch_teardown`)."""
         self._end_building()
         ignore_all()
+        watch_teardown()
 
 
 RELEASE_TIMEOUT = 5.0  # s: a ROS teardown still running then is hung
+
+
+def watch_teardown() -> None:
+    """From now on the process only tears down: if it still runs after
+    :data:`RELEASE_TIMEOUT` s, print every thread's stack and end it with status 1
+    (``faulthandler``'s own thread: it works while a C call holds the GIL), instead
+    of waiting for the launch system's SIGKILL.  A hung teardown (seen rarely, in
+    rclpy, after the nodes had logged their last line) then says where it hung."""
+    import faulthandler
+
+    faulthandler.dump_traceback_later(RELEASE_TIMEOUT, exit=True)
 
 
 def release_ros(executor=None) -> None:
@@ -281,16 +294,11 @@ def release_ros(executor=None) -> None:
     it leave at once, not when its lease runs out).  Nothing of ROS is left for the
     interpreter's own teardown (:func:`formation_control.contract.signals.exit_now`).
 
-    A teardown that hangs (seen rarely, inside rclpy after the nodes were destroyed)
-    prints every thread's stack and ends the process with status 1 after
-    :data:`RELEASE_TIMEOUT` s (``faulthandler``: it works while a C call holds the
-    GIL), instead of waiting for the launch system's SIGKILL.
+    It is watched (:func:`watch_teardown`, armed here if not yet).
     """
-    import faulthandler
-
     import rclpy
 
-    faulthandler.dump_traceback_later(RELEASE_TIMEOUT, exit=True)
+    watch_teardown()
     if executor is not None:
         try:
             executor.shutdown(timeout_sec=0.5)
@@ -303,7 +311,6 @@ def release_ros(executor=None) -> None:
         rclpy.get_default_context().destroy()
     except Exception:
         pass
-    faulthandler.cancel_dump_traceback_later()
 
 
 SPIN_SLICE = 0.1  # s: the Python signal handler runs between slices at the latest
