@@ -24,6 +24,7 @@ import os
 import signal
 import sys
 from collections.abc import Callable
+from typing import NoReturn
 
 __all__ = ["STOP_SIGNALS", "exit_now", "ignore_all", "ignore_repeats", "install_early"]
 
@@ -49,7 +50,7 @@ def _flush_std() -> None:
             pass
 
 
-def exit_now(status: int) -> None:
+def exit_now(status: int) -> NoReturn:
     """End the process with ``status`` once it has released everything it holds.
 
     The standard streams are flushed, then the process ends without the

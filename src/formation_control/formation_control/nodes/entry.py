@@ -16,35 +16,34 @@ from __future__ import annotations
 
 import importlib
 import sys
+from typing import NoReturn
 
 from formation_control.contract.signals import exit_now, install_early
 
 
-def _run(module: str) -> int:
+def _run(module: str) -> NoReturn:
     install_early()
-    status = importlib.import_module(f"formation_control.nodes.{module}").main()
-    exit_now(status)
-    return status  # not reached
+    exit_now(importlib.import_module(f"formation_control.nodes.{module}").main())
 
 
-def robot() -> int:
-    return _run("robot")
+def robot() -> NoReturn:
+    _run("robot")
 
 
-def exosystem() -> int:
-    return _run("exosystem")
+def exosystem() -> NoReturn:
+    _run("exosystem")
 
 
-def supervisor() -> int:
-    return _run("supervisor")
+def supervisor() -> NoReturn:
+    _run("supervisor")
 
 
-def recorder() -> int:
-    return _run("recorder")
+def recorder() -> NoReturn:
+    _run("recorder")
 
 
-def visualizer() -> int:
-    return _run("visualizer")
+def visualizer() -> NoReturn:
+    _run("visualizer")
 
 
 if __name__ == "__main__":
