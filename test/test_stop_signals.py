@@ -72,3 +72,51 @@ def test_a_stop_while_building_ends_cleanly_and_deletes_the_participant(ros_env,
     assert wall < 30, out
     time.sleep(0.1)
     assert not (_zombies() - before), "the participant left its shared-memory files"
+
+
+_STALLING = """
+import ctypes, sys
+from rclpy.task import Future
+from formation_control.nodes.common import run_nodes
+
+def build():
+    import rclpy
+    node = rclpy.create_node("stall_probe")
+    def stall():  # as Fast DDS's busy-wait does: a C call that holds the GIL
+        print("stalling", flush=True)
+        ctypes.PyDLL(None).sleep(30)
+    node.destroy_node = stall
+    done = Future()
+    done.set_result("finished")
+    return [node], done
+
+sys.exit(run_nodes("stall_probe", build))
+"""
+
+
+def test_a_release_stalled_in_a_c_call_still_ends_the_process(ros_env):
+    """release_ros: a teardown that a C call holds up (GIL and all) ends after
+    STALL_EXIT s with the run's status and one line, not when the call returns."""
+    from formation_control.nodes.common import STALL_EXIT
+
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _STALLING],
+        env=ros_env.env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        assert proc.stdout.readline().strip() == "stalling"
+        stalled = time.monotonic()
+        rc = proc.wait(timeout=25)  # the stall itself lasts 30 s
+        ended = time.monotonic() - stalled
+        out = proc.stdout.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert rc == 0, out
+    assert STALL_EXIT <= ended < STALL_EXIT + 2.0, (ended, out)
+    assert "stall_probe: releasing ROS still runs after" in out, out
+    assert "Traceback" not in out and "Timeout" not in out, out

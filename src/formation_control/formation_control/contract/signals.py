@@ -20,13 +20,22 @@ shutting down already ignores both (:func:`ignore_all`): it ends by itself.
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import sys
+import time
 from collections.abc import Callable
 from typing import NoReturn
 
-__all__ = ["STOP_SIGNALS", "exit_now", "ignore_all", "ignore_repeats", "install_early"]
+__all__ = [
+    "STOP_SIGNALS",
+    "exit_now",
+    "ignore_all",
+    "ignore_repeats",
+    "install_early",
+    "leave_if_stalled",
+]
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -62,6 +71,74 @@ def exit_now(status: int) -> NoReturn:
     ignore_all()
     _flush_std()
     os._exit(status)
+
+
+class _Timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+
+class _Itimerspec(ctypes.Structure):
+    _fields_ = [("it_interval", _Timespec), ("it_value", _Timespec)]
+
+
+class _Sigevent(ctypes.Structure):
+    """glibc's ``struct sigevent`` (64 bytes) for ``SIGEV_THREAD``."""
+
+    _fields_ = [
+        ("sigev_value", ctypes.c_void_p),
+        ("sigev_signo", ctypes.c_int),
+        ("sigev_notify", ctypes.c_int),
+        ("sigev_notify_function", ctypes.c_void_p),
+        ("sigev_notify_attributes", ctypes.c_void_p),
+        ("_pad", ctypes.c_int * 8),
+    ]
+
+
+_SIGEV_THREAD = 2
+_IOLBF = 1
+_armed: list = []  # what the C timers point at must outlive them
+
+
+def _c_timer(libc, after: float, function, value) -> None:
+    event = _Sigevent()
+    event.sigev_notify = _SIGEV_THREAD
+    event.sigev_value = value
+    event.sigev_notify_function = ctypes.cast(function, ctypes.c_void_p)
+    timer = ctypes.c_void_p()
+    if libc.timer_create(time.CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(timer)) != 0:
+        raise OSError(ctypes.get_errno(), "timer_create")
+    when = _Itimerspec()
+    when.it_value.tv_sec = int(after)
+    when.it_value.tv_nsec = int((after - int(after)) * 1e9)
+    if libc.timer_settime(timer, 0, ctypes.byref(when), None) != 0:
+        raise OSError(ctypes.get_errno(), "timer_settime")
+    _armed.append((event, timer, value))
+
+
+def leave_if_stalled(after: float, status: int, message: str) -> bool:
+    """If the process still runs ``after`` s from now, print ``message`` and end it
+    with ``status``, whatever the main thread is doing.  Returns whether it is armed.
+
+    For a teardown that has nothing left to lose (files closed, nodes destroyed):
+    Fast DDS can busy-wait for tens of seconds while deleting a participant or an
+    entity whose listener a discovery callback is in (``set_listener`` with its
+    infinite default timeout, eProsima/Fast-DDS#6513), and the other processes of a
+    run, stopping at the same moment, send exactly those callbacks.  That wait holds
+    the GIL, so no Python thread or signal handler can run: two POSIX timers
+    (``SIGEV_THREAD``) call libc's ``puts`` and ``_exit`` in threads of their own.
+    Needs glibc; elsewhere it returns False (``watch_teardown``'s dump stays).
+    """
+    _flush_std()  # what Python buffered: _exit does not flush
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        line = ctypes.create_string_buffer(message.encode(errors="replace"))
+        libc.setvbuf(ctypes.c_void_p.in_dll(libc, "stdout"), None, _IOLBF, 0)
+        _c_timer(libc, after, libc.puts, ctypes.cast(line, ctypes.c_void_p))
+        _c_timer(libc, after + 0.02, libc._exit, status)
+        _armed.append(line)
+    except (OSError, AttributeError, ValueError):
+        return False
+    return True
 
 
 def install_early(status: Callable[[int], int] = lambda _signum: 0) -> None:

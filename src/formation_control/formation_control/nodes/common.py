@@ -288,17 +288,41 @@ def watch_teardown() -> None:
     faulthandler.dump_traceback_later(RELEASE_TIMEOUT, exit=True)
 
 
-def release_ros(executor=None) -> None:
-    """After the nodes are destroyed: shut ``executor`` and the default context down and
-    destroy the context, which deletes the DDS participant (the other participants see
-    it leave at once, not when its lease runs out).  Nothing of ROS is left for the
+STALL_EXIT = 1.0  # s: a release still running then waits on Fast DDS (see release_ros)
+
+
+def release_ros(executor=None, nodes=(), status: int = 0, prog: str = "") -> None:
+    """Once the process has nothing left to lose (its files are closed): destroy
+    ``nodes``, shut ``executor`` and the default context down and destroy the
+    context, which deletes the DDS participant (the other participants see it leave
+    at once, not when its lease runs out).  Nothing of ROS is left for the
     interpreter's own teardown (:func:`formation_control.contract.signals.exit_now`).
 
-    It is watched (:func:`watch_teardown`, armed here if not yet).
+    Deleting DDS entities can busy-wait in Fast DDS while a discovery callback runs
+    (eProsima/Fast-DDS#6513), and the processes of a run stop together, so they send
+    each other exactly those callbacks: a release still running after
+    :data:`STALL_EXIT` s ends the process with ``status`` and a line saying so
+    (:func:`~formation_control.contract.signals.leave_if_stalled`).  Then the
+    participant's shared-memory files stay behind (``tools/fastdds_shm.py`` removes
+    them).  Also watched by :func:`watch_teardown` (armed here if not yet).
     """
     import rclpy
 
+    from ..contract.signals import leave_if_stalled
+
     watch_teardown()
+    leave_if_stalled(
+        STALL_EXIT,
+        status,
+        f"{prog or 'formation_control'}: releasing ROS still runs after {STALL_EXIT} s "
+        "(Fast DDS waits for a discovery callback, eProsima/Fast-DDS#6513): "
+        "ending without it",
+    )
+    for n in nodes:
+        try:
+            n.destroy_node()
+        except Exception:
+            pass
     if executor is not None:
         try:
             executor.shutdown(timeout_sec=0.5)
@@ -345,6 +369,7 @@ def run_nodes(prog: str, build, args=None) -> int:
     use_fastdds_profile()
     nodes = []
     executor = None
+    status = 0
     stop = StopSignals()
     try:
         try:
@@ -359,7 +384,8 @@ def run_nodes(prog: str, build, args=None) -> int:
         except ConfigError as exc:
             stop.stopping()
             print(f"{prog}: error: {exc}", file=sys.stderr)
-            return 2
+            status = 2
+            return status
         except BaseException:
             stop.stopping()
             if stop.received is None:
@@ -377,9 +403,4 @@ def run_nodes(prog: str, build, args=None) -> int:
                 closer()
         return 0
     finally:
-        for n in nodes:
-            try:
-                n.destroy_node()
-            except Exception:
-                pass
-        release_ros(executor)
+        release_ros(executor, nodes, status, prog)

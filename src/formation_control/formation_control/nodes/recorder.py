@@ -390,7 +390,8 @@ def main(args: list[str] | None = None) -> int:
             return 0
         except (RecorderError, OSError) as exc:
             print(f"formation_recorder: error: {exc}", file=sys.stderr)
-            return 2
+            status = 2
+            return status
         if stopped:
             node.request_stop(stopped[0])
         settle_heap()
@@ -415,8 +416,7 @@ def main(args: list[str] | None = None) -> int:
             except Exception as exc:
                 print(f"formation_recorder: error closing bag: {exc}", file=sys.stderr)
                 status = 1
-            node.destroy_node()
-        release_ros(executor)
+        release_ros(executor, [node] if node is not None else [], status, "formation_recorder")
     return status
 
 
