@@ -279,6 +279,39 @@ def _wait_line(lines, pattern: str, timeout: float) -> tuple[float, str] | None:
         time.sleep(0.01)
 
 
+def _wait_for_subscribers(
+    executor, wanted: dict[str, set[str]], nodes: set[str], timeout: float
+) -> None:
+    """Spin until each topic has subscriptions from (at least) the given nodes, and the
+    ``nodes`` are in the graph (their names come from their own participant, too)."""
+    import rclpy
+
+    observer = rclpy.create_node("observer", namespace="/test")  # no publishers
+    executor.add_node(observer)
+    try:
+        deadline = time.monotonic() + timeout
+        while True:
+            missing = {
+                topic: nodes
+                - {
+                    (i.node_namespace.rstrip("/") + "/" + i.node_name)
+                    for i in observer.get_subscriptions_info_by_topic(topic)
+                }
+                for topic, nodes in wanted.items()
+            }
+            missing = {t: n for t, n in missing.items() if n}
+            names = {ns.rstrip("/") + "/" + n for n, ns in observer.get_node_names_and_namespaces()}
+            if nodes - names:
+                missing["nodes"] = nodes - names
+            if not missing:
+                return
+            assert time.monotonic() < deadline, f"not in the graph after {timeout} s: {missing}"
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.remove_node(observer)
+        observer.destroy_node()
+
+
 def test_plausible_rogue_is_named_within_one_second(rclpy_ctx, ros_env):
     from formation_control.core.scenario import load_scenario
     from formation_control.nodes.common import make_executor
@@ -296,6 +329,19 @@ def test_plausible_rogue_is_named_within_one_second(rclpy_ctx, ros_env):
         # both processes up: the robot waits for the schedule, the supervisor for the graph
         for log in (robot_log, sup_log):
             assert _wait_line(log, r"waiting for", 60.0), log
+        # and in the graph this process sees: the rogue appears in a running graph, not
+        # in one still being discovered.  Seeing a process's subscriptions means its
+        # participant has discovered this one (it sent them here), so from now on the
+        # rogue's publishers are announced to it at once
+        _wait_for_subscribers(
+            ex,
+            {
+                "/formation/edge_1": {"/robot_1/controller"},
+                "/robot_1/disturbance": {"/robot_1/plant"},
+            },
+            {"/formation_supervisor"},  # it watches the topics through the graph
+            60.0,
+        )
         # plausible values: what a robot near the formation would report
         rogue = Rogue(sc, 8.1, "/formation/edge_1", "/robot_1/disturbance", "/robot_1/control")
         appeared = time.monotonic()  # its publishers exist from here on

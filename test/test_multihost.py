@@ -26,6 +26,10 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "config" / "paper_scenario.yaml"
 DURATION = 2.0  # s simulated
+# the smallest RTPS DATA submessage a per-step sample makes: submessage header, reader
+# and writer ids, sequence number (24 bytes), then the serialized payload of the
+# smallest per-step message, rosgraph_msgs/Clock (4-byte encapsulation + 8 bytes)
+RTPS_DATA_MIN = 24 + 4 + 8
 
 sys.path.insert(0, str(REPO / "scripts"))
 import netfleet  # noqa: E402
@@ -74,7 +78,12 @@ def test_lockstep_across_namespaces_is_exact(
     assert c["write_errors"] == 0 and c["in_flight"] == 0, c
     steps = int(round(DURATION * 1000))
     for host, port in c["ports"].items():
-        assert port["rx"] > steps and port["tx"] > steps, (host, port)
+        # every host publishes and receives at least one sample per lockstep step (the
+        # exosystem host receives only /clock).  Fast DDS may pack several samples of a
+        # writer into one datagram, so frames can be fewer than steps; each sample
+        # still crosses as an RTPS DATA submessage of at least RTPS_DATA_MIN bytes
+        assert port["bytes_rx"] >= steps * RTPS_DATA_MIN, (host, port)
+        assert port["bytes_tx"] >= steps * RTPS_DATA_MIN, (host, port)
         kernel = run.links[host]
         assert kernel["tx_packets"] == pytest.approx(port["rx"], rel=0.01), (host, kernel, port)
         assert kernel["rx_packets"] == pytest.approx(port["tx"], rel=0.01), (host, kernel, port)
