@@ -40,6 +40,7 @@ __all__ = [
     "settle_heap",
     "wants_help",
     "release_ros",
+    "run_bound_param",
     "use_fastdds_profile",
     "FASTDDS_PROFILE",
 ]
@@ -80,15 +81,22 @@ def check_mode(mode: str) -> str:
     return mode
 
 
-def resolve_rate(rate: float, sc: Scenario) -> float:
-    rate = float(rate)
-    if rate < 0 or rate != rate:
-        raise ConfigError(f"parameter 'rate' must be >= 0 (0 = scenario's), not {rate}")
+def run_bound_param(name: str, value: float, zero: str = "") -> float:
+    """Parameter ``name`` (``rate`` or ``duration``): >= 0 and within the scenario
+    schema's run bounds (``check_run_bounds``); 0 means ``zero`` (named in the error)."""
+    value = float(value)
+    if value < 0 or value != value:
+        hint = f" (0 = {zero})" if zero else ""
+        raise ConfigError(f"parameter '{name}' must be >= 0{hint}, not {value}")
     try:
-        check_run_bounds(rate=rate or None)
+        check_run_bounds(**{name: value or None})
     except ScenarioError as exc:
         raise ConfigError(f"parameter {exc}") from None
-    return rate or float(sc.rate)
+    return value
+
+
+def resolve_rate(rate: float, sc: Scenario) -> float:
+    return run_bound_param("rate", rate, "scenario's") or float(sc.rate)
 
 
 # ------------------------------------------------------------- process set-up

@@ -41,11 +41,11 @@ from formation_control.contract.topics import (
     expected_subscribers,
     topic_estimates,
 )
-from formation_control.core.scenario import Scenario, ScenarioError, check_run_bounds
+from formation_control.core.scenario import Scenario
 
 from . import conversions as cv
 from .base import PARAMS, FormationNode
-from .common import ConfigError, print_help, qos_profile, run_node, wants_help
+from .common import ConfigError, print_help, qos_profile, run_bound_param, run_node, wants_help
 
 __all__ = ["SupervisorNode", "main"]
 
@@ -59,13 +59,7 @@ class SupervisorNode(FormationNode):
     def __init__(self, scenario: Scenario | None = None, **kwargs):
         super().__init__(NODE_SUPERVISOR, scenario=scenario, extra_params=SUP_PARAMS, **kwargs)
         sc = self.sc
-        dur = float(self.params["duration"])
-        if dur < 0 or dur != dur:
-            raise ConfigError(f"parameter 'duration' must be >= 0, not {dur}")
-        try:
-            check_run_bounds(duration=dur or None)
-        except ScenarioError as exc:
-            raise ConfigError(f"parameter {exc}") from None
+        dur = run_bound_param("duration", self.params["duration"])
         try:
             self.own_schedule = Schedule.from_scenario(
                 sc, self.mode, self.rate_param, dur or sc.schedule.duration
