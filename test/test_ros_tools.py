@@ -252,6 +252,90 @@ def test_node_keyed_params_file_read_only_parameters_and_waiting_log(tmp_path):
     assert not BAD.search(log.read_text()), log.read_text()[-2000:]
 
 
+# --------------------------------------------------------------------------- hosts
+def test_a_run_split_between_the_demo_and_a_launch_equals_the_reference(tmp_path):
+    """Two "hosts" on one machine: ``formation_demo --only`` runs the recorder, the
+    exosystem and the supervisor, ``ros2 launch ... only:=`` the robots and the
+    visualizer; each ends by itself, and the demo's analysis of the bag is the
+    sampled reference simulation to 1e-9."""
+    import sys
+
+    from formation_control.tools.process_group import executable
+
+    sys.path.insert(0, str(REPO / "test"))
+    from test_demo import assert_csv_close
+
+    env = _env()  # one domain for both
+    out = tmp_path / "supervisor_host"
+    demo = _start(
+        [*executable("formation_demo"), "--only", "recorder,exosystem,supervisor"]
+        + ["--discovery", "localhost", "--duration", "1", "--out", out],
+        env,
+        tmp_path / "demo.log",
+    )
+    robots = _start(
+        _launch(
+            "only:=robot_1,robot_2,robot_3,robot_4,visualizer",
+            "discovery:=localhost",
+            "record:=true",  # the run is recorded (on the other host)
+            "duration:=1",
+        ),
+        env,
+        tmp_path / "launch.log",
+        cwd=tmp_path,
+    )
+    try:
+        rc_demo = demo.wait(timeout=300)
+        rc_robots = robots.wait(timeout=60)
+    finally:
+        for p in (demo, robots):
+            if p.poll() is None:
+                _kill_group(p)
+    demo_log = (tmp_path / "demo.log").read_text(errors="replace")
+    launch_log = (tmp_path / "launch.log").read_text(errors="replace")
+    assert rc_demo == 0, demo_log[-3000:]
+    assert rc_robots == 0, launch_log[-3000:]
+    for log in (demo_log, launch_log):
+        assert not BAD.search(log), log[-3000:]
+    assert "[demo] started robot" not in demo_log
+    assert "robot_1" in launch_log and "supervisor" not in launch_log.split("scenario")[0]
+    ref = tmp_path / "ref"
+    sim = subprocess.run(
+        ["formation_sim", "--scenario", str(SCENARIO), "--out", str(ref), "--time", "sampled"]
+        + ["--duration", "1", "--quiet"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert sim.returncode == 0, sim.stderr
+    assert_csv_close(out / "timeseries.csv", ref / "timeseries.csv")
+
+
+def test_only_and_discovery_refuse_bad_values_in_one_line(tmp_path):
+    from formation_control.tools.process_group import executable
+
+    demo = subprocess.run(
+        [*executable("formation_demo"), "--only", "robot_9", "--out", tmp_path / "x"],
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert demo.returncode == 2, demo.stderr
+    assert demo.stderr.strip().splitlines() == [
+        "formation_demo: error: argument --only: no process 'robot_9' in this run; its "
+        "processes are recorder, exosystem, robot_1, robot_2, robot_3, robot_4, visualizer, "
+        "supervisor"
+    ]
+    launch = subprocess.run(
+        _launch("discovery:=lan"), env=_env(), capture_output=True, text=True, timeout=60
+    )
+    assert launch.returncode != 0
+    assert "discovery must be one of localhost, subnet, not 'lan'" in launch.stdout + launch.stderr
+    assert "Traceback" not in launch.stdout + launch.stderr
+
+
 # --------------------------------------------------------------------------- stops
 def _ros2_run_graph(tmp_path: Path, env: dict, trial: int) -> list[tuple[str, subprocess.Popen]]:
     from formation_control.contract.processes import ros_arguments, run_processes

@@ -3,6 +3,7 @@
     ros2 launch formation_control formation.launch.py                      # paper scenario
     ros2 launch formation_control formation.launch.py record:=true duration:=5 bag:=/tmp/run1
     ros2 launch formation_control formation.launch.py scenario:=/path/s.yaml mode:=realtime
+    ros2 launch formation_control formation.launch.py only:=robot_2 discovery:=subnet
 
 One ``formation_robot`` process per robot of the scenario (namespace ``/<robot>``), the
 exosystem, the visualizer, the supervisor and, with ``record:=true``, the recorder: the
@@ -24,6 +25,17 @@ ARGUMENTS = {
     "bag": ("", "bag directory to create with record:=true (default: ./formation_bag_<time>)"),
     "visualize": ("true", "run formation_visualizer (markers and paths for RViz/Foxglove)"),
     "output": ("screen", "process output: screen or log"),
+    "only": (
+        "",
+        "start only these processes, separated by commas (this host's share of a run on "
+        "several hosts: recorder, exosystem, robot names, visualizer, supervisor); "
+        "empty = all",
+    ),
+    "discovery": (
+        "",
+        "DDS discovery: localhost or subnet (other hosts); empty = the environment's "
+        "ROS_AUTOMATIC_DISCOVERY_RANGE",
+    ),
 }
 
 
@@ -70,7 +82,12 @@ def _launch_setup(context, *args, **kwargs):
     from launch.events import Shutdown
     from launch_ros.actions import Node
 
-    from formation_control.contract.processes import run_processes
+    from formation_control.contract.processes import (
+        awaited,
+        discovery_environment,
+        run_processes,
+        select_processes,
+    )
     from formation_control.contract.topics import MODES
     from formation_control.core.scenario import ScenarioError, load_scenario
 
@@ -108,6 +125,13 @@ def _launch_setup(context, *args, **kwargs):
         bag=bag,
         visualize=_flag("visualize", cfg["visualize"]),
     )
+    try:
+        procs = select_processes(procs, cfg["only"])
+        env = discovery_environment(cfg["discovery"]) if cfg["discovery"] else {}
+    except ValueError as exc:
+        raise LaunchArgumentError(f"launch argument: {exc}") from None
+    if record and cfg["only"] and "recorder" not in {p.name for p in procs}:
+        bag = None  # recorded on another host
     output = cfg["output"]
     actions = [
         LogInfo(
@@ -116,7 +140,7 @@ def _launch_setup(context, *args, **kwargs):
             + (f", bag {bag}" if bag else "")
         )
     ]
-    required = {p.name for p in procs if p.required}
+    required = awaited(procs)
     exited = set()
 
     def on_exit(event, ctx):
@@ -142,6 +166,7 @@ def _launch_setup(context, *args, **kwargs):
                 exec_name=p.name,
                 namespace=p.namespace or None,
                 parameters=[dict(p.parameters)],
+                additional_env=env or None,
                 output=output,
                 # the nodes stop cleanly on SIGINT within 2 s; SIGTERM after 5 s is a fallback
                 sigterm_timeout="5",

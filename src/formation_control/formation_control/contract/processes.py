@@ -22,16 +22,36 @@ status before that is a failed run.
 ``use_sim_time`` follows the mode: lockstep nodes run on the supervisor's
 ``/clock``; in real time the robots and the exosystem run on wall-clock
 timers.  The recorder and the visualizer always stamp with ``/clock``.
+
+On several hosts each host starts its share of the same list
+(:func:`select_processes`, ``formation_demo --only`` / the launch file's
+``only:=``), every host with the same arguments (so ``expect_recorder`` agrees
+everywhere), and discovery across the network (:func:`discovery_environment`).
+A host then waits for the required processes among its own, or, with none of
+them, for all of its own (:func:`awaited`): robots end by themselves when the
+supervisor announces ``finished``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .topics import MODES
 
-__all__ = ["Process", "run_processes", "ros_arguments"]
+__all__ = [
+    "DISCOVERY",
+    "Process",
+    "awaited",
+    "discovery_environment",
+    "ros_arguments",
+    "run_processes",
+    "select_processes",
+]
+
+#: ``--discovery`` / ``discovery:=`` choice -> ``ROS_AUTOMATIC_DISCOVERY_RANGE``
+DISCOVERY = {"localhost": "LOCALHOST", "subnet": "SUBNET"}
 
 
 @dataclass(frozen=True)
@@ -106,6 +126,46 @@ def run_processes(
         )
     )
     return out
+
+
+def select_processes(processes: list[Process], only: str | list[str] | None) -> list[Process]:
+    """The processes named in ``only`` (a list, or names separated by commas), in
+    start order; ``None`` or empty: all.  Raises ``ValueError`` naming unknown or
+    repeated names and the valid ones."""
+    if not only:
+        return list(processes)
+    names = [n.strip() for n in only.split(",")] if isinstance(only, str) else list(only)
+    names = [n for n in names if n]
+    valid = [p.name for p in processes]
+    unknown = [n for n in names if n not in valid]
+    if unknown:
+        raise ValueError(
+            f"no process {', '.join(map(repr, unknown))} in this run; "
+            f"its processes are {', '.join(valid)}"
+        )
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ValueError(f"process {', '.join(map(repr, repeated))} named twice")
+    return [p for p in processes if p.name in names]
+
+
+def awaited(processes: Iterable) -> set[str]:
+    """The processes whose exit (status 0) ends the run on this host: the required
+    ones among ``processes`` (anything with ``name`` and ``required``, e.g.
+    :class:`Process`) or, when none of them is required, all of them."""
+    required = {p.name for p in processes if p.required}
+    return required or {p.name for p in processes}
+
+
+def discovery_environment(discovery: str) -> dict[str, str]:
+    """The environment of a discovery choice (``localhost`` or ``subnet``, see
+    :data:`DISCOVERY`).  Raises ``ValueError`` for another."""
+    try:
+        return {"ROS_AUTOMATIC_DISCOVERY_RANGE": DISCOVERY[discovery]}
+    except KeyError:
+        raise ValueError(
+            f"discovery must be one of {', '.join(DISCOVERY)}, not {discovery!r}"
+        ) from None
 
 
 def _param_text(value: object) -> str:

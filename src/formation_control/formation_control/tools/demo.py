@@ -2,6 +2,7 @@
 
     formation_demo [--scenario FILE] [--mode lockstep|realtime] [--rate HZ]
                    [--out DIR] [--duration S] [--no-record]
+                   [--only NAMES] [--discovery localhost|subnet]
 
 One process per robot (``formation_robot``), the exosystem, the supervisor
 (sim clock and schedule) and the recorder (``DIR/bag``), all started from the
@@ -23,6 +24,12 @@ lines otherwise).  When the supervisor and the recorder have exited, the rest
 is stopped and the analysis (:func:`formation_control.tools.analyze.analyze`)
 writes ``DIR/{timeseries.csv, metrics.json, figure2.png, paths.png}``.
 
+On several hosts, each host runs ``formation_demo --only <its processes>
+--discovery subnet`` with the same other arguments
+(:func:`~formation_control.contract.processes.select_processes`); a host waits
+for its own required processes (or, with none, for all of its own) and
+analyses the bag only if it runs the recorder.
+
 Exit codes: 0 success, 2 bad arguments, 1 a child failed (one line naming it
 and its last stderr line) or the analysis failed, 130/143 on SIGINT/SIGTERM.
 """
@@ -37,7 +44,13 @@ import sys
 import time
 from pathlib import Path
 
-from formation_control.contract.processes import ros_arguments, run_processes
+from formation_control.contract.processes import (
+    awaited,
+    discovery_environment,
+    ros_arguments,
+    run_processes,
+    select_processes,
+)
 
 from .demo_args import DemoError, default_scenario, parse_args, validate
 from .process_group import GRACE, RECORDER_GRACE, Child, ProcessGroup, executable
@@ -95,6 +108,7 @@ def _children(args, scenario) -> list[Child]:
         duration=float(args.duration),
         bag=None if args.no_record else args.out / "bag",
     )
+    procs = select_processes(procs, args.only)
     return [
         Child(
             p.name,
@@ -113,9 +127,10 @@ def _say(text: str, stream=None) -> None:
 
 
 def run(args, scenario) -> int:
+    if args.discovery is not None:  # our listener too
+        os.environ.update(discovery_environment(args.discovery))
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env = dict(os.environ)
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # our listener too
     env.setdefault("PYTHONUNBUFFERED", "1")
     env.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")  # child logs reach the files at once
     args.out.mkdir(parents=True, exist_ok=True)
@@ -156,7 +171,7 @@ def run(args, scenario) -> int:
                 listener = Listener()
             except Exception as exc:  # progress is optional
                 _say(f"[demo] no progress display: {exc}", sys.stderr)
-        waited_for = {c.name for c in group.children if c.required}
+        waited_for = awaited(group.children)
         started = time.monotonic()
         last_t, last_change = None, time.monotonic()
         sup_done_at = None
@@ -260,6 +275,9 @@ def run(args, scenario) -> int:
     )
     if args.no_record:
         _say("[demo] --no-record: no bag, no analysis")
+        return 0
+    if args.only is not None and "recorder" not in args.only:
+        _say("[demo] the recorder runs on another host: no analysis here")
         return 0
     try:
         return _analyze(args, scenario, sigs)

@@ -78,6 +78,21 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="simulated seconds (default: scenario's)",
     )
     p.add_argument("--no-record", action="store_true", help="no recorder, no bag, no analysis")
+    p.add_argument(
+        "--only",
+        default=None,
+        metavar="NAMES",
+        help="start only these processes of the run, separated by commas (this host's "
+        "share: recorder, exosystem, the robots' names, visualizer, supervisor); every "
+        "host passes the same other arguments",
+    )
+    p.add_argument(
+        "--discovery",
+        default=None,
+        choices=("localhost", "subnet"),
+        help="DDS discovery: this machine only, or the local network (other hosts); "
+        "default: ROS_AUTOMATIC_DISCOVERY_RANGE, else localhost",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress output")
     args = p.parse_args(argv)
     if args.mode not in ("lockstep", "realtime"):
@@ -137,6 +152,16 @@ def validate(args: argparse.Namespace):
     problem = output_dir_problem(args.out)
     if problem is not None:
         raise DemoError(f"argument --out: {problem}", 2)
-    if not args.no_record and (args.out / "bag").exists():
+    from formation_control.contract.processes import run_processes, select_processes
+
+    try:
+        every = run_processes(path, [r.name for r in scenario.robots], bag=args.out / "bag")
+        args.only = [p.name for p in select_processes(every, args.only)] if args.only else None
+    except ValueError as exc:
+        raise DemoError(f"argument --only: {exc}", 2) from None
+    if args.only is not None and args.no_record and "recorder" in args.only:
+        raise DemoError("argument --only: names the recorder, but --no-record has none", 2)
+    recording_here = not args.no_record and (args.only is None or "recorder" in args.only)
+    if recording_here and (args.out / "bag").exists():
         raise DemoError(f"output {args.out / 'bag'} exists already; choose another --out", 2)
     return scenario

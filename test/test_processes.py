@@ -1,0 +1,70 @@
+"""contract/processes.py: one host's share of a run (``--only`` / ``only:=``) and the
+discovery choice (``--discovery`` / ``discovery:=``), without starting anything."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from formation_control.contract.processes import (
+    awaited,
+    discovery_environment,
+    run_processes,
+    select_processes,
+)
+
+SC = Path(__file__).resolve().parents[1] / "config" / "paper_scenario.yaml"
+ROBOTS = ["robot_1", "robot_2", "robot_3", "robot_4"]
+
+
+def _run(bag="/tmp/b"):
+    return run_processes(SC, ROBOTS, bag=bag)
+
+
+def test_all_processes_without_a_selection():
+    procs = _run()
+    assert select_processes(procs, None) == procs
+    assert select_processes(procs, "") == procs
+    assert awaited(procs) == {"recorder", "supervisor"}
+
+
+def test_a_selection_keeps_the_start_order_and_every_parameter():
+    procs = _run()
+    mine = select_processes(procs, "supervisor, robot_2,recorder")
+    assert [p.name for p in mine] == ["recorder", "robot_2", "supervisor"]
+    assert mine == [p for p in procs if p.name in {"recorder", "robot_2", "supervisor"}]
+    # a host without the recorder still tells its nodes that the run is recorded
+    robot = select_processes(procs, ["robot_2"])[0]
+    assert robot.parameters["expect_recorder"] is True
+
+
+def test_a_host_without_required_processes_waits_for_all_of_its_own():
+    procs = _run()
+    assert awaited(select_processes(procs, "robot_1,robot_2")) == {"robot_1", "robot_2"}
+    assert awaited(select_processes(procs, "robot_1,supervisor")) == {"supervisor"}
+
+
+@pytest.mark.parametrize(
+    "only, message",
+    [
+        ("robot_9", "no process 'robot_9' in this run; its processes are recorder, exosystem"),
+        ("robot_1,robot_1", "process 'robot_1' named twice"),
+    ],
+)
+def test_a_bad_selection_is_one_line(only, message):
+    with pytest.raises(ValueError, match=message) as err:
+        select_processes(_run(), only)
+    assert "\n" not in str(err.value)
+
+
+def test_the_recorder_is_not_in_a_run_without_a_bag():
+    with pytest.raises(ValueError, match="no process 'recorder'"):
+        select_processes(_run(bag=None), "recorder")
+
+
+def test_discovery_choices():
+    assert discovery_environment("localhost") == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    assert discovery_environment("subnet") == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
+    with pytest.raises(ValueError, match="one of localhost, subnet, not 'lan'"):
+        discovery_environment("lan")
