@@ -11,6 +11,10 @@ parameters ``formation_demo`` gives them, and with
     ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET   (multicast discovery on the links)
     FASTDDS_BUILTIN_TRANSPORTS=UDPv4       (no shared memory between the "hosts")
 
+With ``--demo`` the hosts are a core host (recorder, exosystem, visualizer,
+supervisor) and one per robot, each running ``formation_demo --only <its share>
+--discovery subnet``, as a user would on separate machines.
+
 The run ends when the supervisor and the recorder have exited (the rest get
 SIGINT); the switch is stopped then and its counters read.  The lockstep rate
 is taken from the supervisor's own log: the time between its "graph complete"
@@ -39,6 +43,7 @@ __all__ = [
     "fleet_processes",
     "namespaces_available",
     "run_fleet",
+    "demo_commands",
     "fleet_commands",
     "profile_path",
     "main",
@@ -84,6 +89,27 @@ def fleet_processes(
 
     # the 3D view is not part of the exchange the links are measured on
     return run_processes(scenario, robots, mode, rate, duration, bag, visualize=False)
+
+
+CORE_HOST = "core"  # with demo=True: the host of everything but the robots
+
+
+def demo_commands(
+    scenario: Path, robots: list[str], mode: str, rate: float, duration: float, out: Path
+) -> dict[str, list[str]]:
+    """``{host: argv}`` of a run on hosts that each start their share with
+    ``formation_demo --only ... --discovery subnet``: the core host (recorder,
+    exosystem, visualizer, supervisor; its bag and analysis in ``out/core``) and one
+    host per robot (``out/<robot>``)."""
+    from formation_control.tools.process_group import executable
+
+    common = ["--scenario", str(scenario), "--mode", mode, "--rate", repr(float(rate))]
+    common += ["--duration", repr(float(duration)), "--discovery", "subnet", "--quiet"]
+    shares = {CORE_HOST: "recorder,exosystem,visualizer,supervisor", **{r: r for r in robots}}
+    return {
+        host: executable("formation_demo") + common + ["--only", only, "--out", str(out / host)]
+        for host, only in shares.items()
+    }
 
 
 def fleet_commands(
@@ -203,6 +229,7 @@ def run_fleet(
     timeout: float = 300.0,
     profile: str | None = None,
     bridge: bool = False,
+    demo: bool = False,
 ) -> FleetRun:
     """One run across namespaces; ``delay`` [s] one-way, ``loss`` per frame copy.
 
@@ -210,6 +237,9 @@ def run_fleet(
     (``fastdds_profile_links.xml``) or a file, given to every process as
     ``FASTRTPS_DEFAULT_PROFILES_FILE``; ``None`` leaves the environment as it is.
     ``bridge``: a kernel bridge instead of the user-space switch (no delay, no loss).
+    ``demo``: the hosts of :func:`demo_commands` (``formation_demo --only``, which sets
+    the discovery range itself) instead of one host per process; the bag and the
+    analysis are then ``out/core/``.
 
     Raises ``OSError`` when the network cannot be built.  The bag is ``out/bag``,
     the processes' output ``out/logs/<host>.{out,err}``.
@@ -223,8 +253,12 @@ def run_fleet(
     robots = [r.name for r in sc.robots]
     bag = out / "bag" if record else None
     where = (Path(scenario).resolve(), robots, mode, rate, duration, bag)
-    cmds = fleet_commands(*where)
-    required = tuple(p.name for p in fleet_processes(*where) if p.required)
+    if demo:
+        cmds = demo_commands(*where[:5], out)
+        required = tuple(cmds)  # every host's demo ends by itself
+    else:
+        cmds = fleet_commands(*where)
+        required = tuple(p.name for p in fleet_processes(*where) if p.required)
     run = FleetRun(out=out, duration=duration, required=required)
     if bridge and (delay or loss):
         raise ValueError("a bridge has no delay or loss")
@@ -251,6 +285,8 @@ def run_fleet(
         RCUTILS_LOGGING_BUFFERED_STREAM="0",
     )
     env.pop("ROS_STATIC_PEERS", None)
+    if demo:
+        env.pop("ROS_AUTOMATIC_DISCOVERY_RANGE")  # --discovery subnet sets it
     if profile is not None:
         env["FASTRTPS_DEFAULT_PROFILES_FILE"] = profile_path(profile)
     procs: dict[str, subprocess.Popen] = {}
@@ -319,6 +355,11 @@ def main(argv=None) -> int:
     p.add_argument("--timeout", type=float, default=300.0)
     p.add_argument("--profile", default=None, help="default, links or a Fast DDS XML file")
     p.add_argument("--bridge", action="store_true", help="kernel bridge, no delay/loss")
+    p.add_argument(
+        "--demo",
+        action="store_true",
+        help="per host formation_demo --only (a core host + one per robot)",
+    )
     a = p.parse_args(argv)
     reason = namespaces_available()
     if reason:
@@ -327,7 +368,7 @@ def main(argv=None) -> int:
     try:
         run = run_fleet(
             a.scenario, a.out, a.mode, a.rate, a.duration, a.delay_ms * 1e-3, a.loss, a.seed,
-            a.domain, timeout=a.timeout, profile=a.profile, bridge=a.bridge,
+            a.domain, timeout=a.timeout, profile=a.profile, bridge=a.bridge, demo=a.demo,
         )  # fmt: skip
     except KeyboardInterrupt:  # the processes and the network are gone already (finally)
         return 130

@@ -9,7 +9,8 @@ the lockstep bag, analysed by ``formation_analyze``, equals ``formation_sim
 --time sampled`` to 1e-9, over the bridge (the default Fast DDS profile) and
 over a lossy, delayed switch (``fastdds_profile_links.xml``, fast repair), and
 the traffic went over the links (the bridge's or the switch's port counters
-against each host's kernel counters of ``eth0``).  Skipped, with the reason,
+against each host's kernel counters of ``eth0``); and with the hosts started as a
+user would, ``formation_demo --only <share> --discovery subnet`` per host.  Skipped, with the reason,
 where namespaces cannot be built (not root, no /dev/net/tun).
 """
 
@@ -96,3 +97,29 @@ def test_lockstep_across_namespaces_is_exact(
     # and the run is the sampled reference simulation, every logged column to 1e-9
     _tool("formation_analyze", run.out / "bag", "--out", tmp_path / "analysis")
     assert_csv_close(tmp_path / "analysis" / "timeseries.csv", sampled_reference)
+
+
+def test_hosts_started_with_formation_demo_only(sampled_reference, tmp_path):
+    """Each host starts its share with ``formation_demo --only ... --discovery subnet``
+    (a core host: recorder, exosystem, visualizer, supervisor; a host per robot) over
+    a kernel bridge: every host's demo ends by itself with status 0, the traffic
+    crossed the bridge, and the core host's own analysis is the sampled reference."""
+    domain = 100 + os.getpid() % 50
+    run = netfleet.run_fleet(
+        SCENARIO, tmp_path / "run", mode="lockstep", duration=DURATION, domain=domain,
+        timeout=240.0, profile="default", bridge=True, demo=True,
+    )  # fmt: skip
+    tails = "\n".join(f"--- {h}\n{run.log_tail(h)}" for h in run.returncodes)
+    assert set(run.returncodes) == {"core", "robot_1", "robot_2", "robot_3", "robot_4"}
+    assert run.ok and all(rc == 0 for rc in run.returncodes.values()), (run.returncodes, tails)
+    steps = int(round(DURATION * 1000))
+    for host, port in run.counters["ports"].items():
+        assert port["bytes_rx"] >= steps * RTPS_DATA_MIN, (host, port)
+        assert port["bytes_tx"] >= steps * RTPS_DATA_MIN, (host, port)
+        kernel = run.links[host]
+        assert kernel["tx_packets"] == pytest.approx(port["rx"], rel=0.01), (host, kernel, port)
+    core = run.out / "core"
+    assert "[demo] started robot" not in (run.out / "logs" / "core.out").read_text()
+    assert_csv_close(core / "timeseries.csv", sampled_reference)
+    robot_log = (run.out / "logs" / "robot_2.out").read_text()
+    assert "[demo] the recorder runs on another host: no analysis here" in robot_log
