@@ -393,3 +393,61 @@ def test_plausible_rogue_is_named_within_one_second(rclpy_ctx, ros_env):
     assert _wait_line(robot_log, r"\[robot_1\.controller\]: shutdown at step .* foreign=1", 5)
     assert _wait_line(robot_log, r"\[robot_1\.plant\]: shutdown: dropped=0 foreign=1", 5)
     assert _wait_line(sup_log, r"shutdown: dropped=0 foreign=3", 5), sup_log[-5:]
+
+
+def test_the_recorder_flags_a_foreign_publisher_in_the_bag(rclpy_ctx, tmp_path):
+    """The recorder names a foreign publisher on a recorded topic in the bag's
+    custom_data (and its log); the owner is not flagged; the analysis' coverage
+    turns it into a warning."""
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from rclpy.parameter import Parameter
+
+    from formation_control.bag.reader import foreign_publishers
+    from formation_control.contract.topics import QOS_DATA
+    from formation_control.nodes.common import make_executor, qos_profile
+    from formation_control.nodes.recorder import RecorderNode
+    from formation_control.tools.coverage import coverage
+
+    bag = tmp_path / "bag"
+    rec = RecorderNode(
+        parameter_overrides=[
+            Parameter("output", value=str(bag)),
+            Parameter("scenario", value=str(SCENARIO)),
+        ]
+    )
+    owner = rclpy.create_node("plant", namespace="/robot_1")
+    rogue = rclpy.create_node("rogue", namespace="/intruder")
+    qos = qos_profile(QOS_DATA)
+    owner.create_publisher(Odometry, "/robot_1/odom", qos)
+    rogue.create_publisher(Odometry, "/robot_1/odom", qos)
+    rogue.create_publisher(Odometry, "/formation/edge_2", qos)
+    ex = make_executor()
+    for n in (rec, owner, rogue):
+        ex.add_node(n)
+    try:
+        deadline = time.monotonic() + 10.0
+        while len(rec.foreign) < 2 and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        for _ in range(20):  # nothing more to flag (the owner is not foreign)
+            ex.spin_once(timeout_sec=0.05)
+    finally:
+        rec.close()
+        for n in (rec, owner, rogue):
+            ex.remove_node(n)
+            n.destroy_node()
+    found = foreign_publishers(bag)
+    assert {(f["topic"], f["node"]) for f in found} == {
+        ("/robot_1/odom", "/intruder/rogue"),
+        ("/formation/edge_2", "/intruder/rogue"),
+    }, found
+    assert found == rec.foreign
+    # the analysis' coverage says so, one line per flagged topic
+    from formation_control.core.scenario import load_scenario
+
+    sc = load_scenario(SCENARIO)
+    empty = {"robot": {r.name: {"t_odom": []} for r in sc.robots}, "phases": []}
+    cov = coverage(empty, sc, {"duration": 0.0}, np.zeros(0), {}, None, found)
+    lines = [w for w in cov["warnings"] if "foreign publisher" in w]
+    assert len(lines) == 2 and all("node /intruder/rogue" in w for w in lines), cov
+    assert cov["foreign_publishers"] == found and not cov["complete"]

@@ -58,11 +58,36 @@ from .cdr import cdr_step
 from .recovery import bag_problem
 from .topics import required_topics
 
-__all__ = ["BagError", "read_run"]
+__all__ = ["BagError", "custom_data", "foreign_publishers", "read_run"]
 
 
 class BagError(Exception):
     """A bag cannot be read as a formation run (one-line message)."""
+
+
+def custom_data(bag: str | Path) -> dict:
+    """The ``custom_data`` of a bag's ``metadata.yaml`` (``{}`` when it has none or
+    cannot be read)."""
+    import yaml
+
+    try:
+        meta = yaml.safe_load((Path(bag) / "metadata.yaml").read_text(encoding="utf-8"))
+        custom = meta["rosbag2_bagfile_information"].get("custom_data") or {}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, yaml.YAMLError):
+        return {}
+    return dict(custom) if isinstance(custom, dict) else {}
+
+
+def foreign_publishers(bag: str | Path) -> list[dict]:
+    """The foreign publishers the recorder saw on the recorded topics
+    (``custom_data.foreign_publishers``; ``[]`` when none or unreadable)."""
+    from .writer import FOREIGN_KEY
+
+    try:
+        found = json.loads(custom_data(bag).get(FOREIGN_KEY) or "[]")
+    except ValueError:
+        return []
+    return [f for f in found if isinstance(f, dict) and {"topic", "node"} <= set(f)]
 
 
 # --------------------------------------------------------------------------- reading

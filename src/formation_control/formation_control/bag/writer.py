@@ -37,6 +37,7 @@ from .topics import scenario_topics
 
 __all__ = [
     "BagRecorder",
+    "FOREIGN_KEY",
     "RecorderError",
     "ROS_DISTRO",
     "CHUNK_BYTES",
@@ -47,6 +48,9 @@ __all__ = [
 
 #: what ``metadata.yaml`` and MCAP's metadata record name as the distribution
 ROS_DISTRO = "jazzy"
+#: ``custom_data`` key of the foreign publishers the recorder saw (a JSON list of
+#: ``{topic, node, why, seen_at}``; ``nodes/guard.py``)
+FOREIGN_KEY = "foreign_publishers"
 
 
 def _jazzy(metadata_text: str) -> str:

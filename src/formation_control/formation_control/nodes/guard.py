@@ -27,7 +27,7 @@ here runs per message.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import NamedTuple
 
 from rclpy.clock import Clock, ClockType
@@ -57,9 +57,16 @@ class ForeignPublisher(NamedTuple):
 class PublisherGuard:
     """Watches the publishers of ``node``'s contract topics (module doc)."""
 
-    def __init__(self, node, sc: Scenario, period: float = CHECK_PERIOD) -> None:
+    def __init__(
+        self,
+        node,
+        sc: Scenario,
+        period: float = CHECK_PERIOD,
+        on_found: Callable[[ForeignPublisher], None] | None = None,
+    ) -> None:
         self.node = node
         self.sc = sc
+        self.on_found = on_found  # called with each reported endpoint, after its log line
         self.expected: dict[str, str] = {}  # topic -> the owner's node path
         self.owner_gid: dict[str, bytes] = {}  # topic -> the owner's (first) endpoint
         self.known: set[tuple[str, bytes]] = set()  # (topic, gid) judged already
@@ -137,3 +144,5 @@ class PublisherGuard:
             f"foreign publisher on {f.topic}: node {f.node} ({detail}; {self.foreign} foreign "
             "so far; its plausible messages are not refused)"
         )
+        if self.on_found is not None:
+            self.on_found(f)

@@ -50,6 +50,7 @@ subscribes (``d_ac``, message classes, QoS) is :mod:`.recorder_inputs`.
 
 from __future__ import annotations
 
+import json
 import signal
 import sys
 import time
@@ -68,6 +69,7 @@ from formation_control.bag.cdr import cdr_stamp, cdr_string
 from formation_control.bag.tf import TfFromOdometry
 from formation_control.bag.topics import contract_topic
 from formation_control.bag.writer import (
+    FOREIGN_KEY,
     RESERVE_BYTES,
     BagRecorder,
     RecorderError,
@@ -76,6 +78,7 @@ from formation_control.bag.writer import (
 from formation_control.contract.schedule import Schedule
 from formation_control.contract.signals import STOP_SIGNALS, ignore_all, ignore_repeats
 from formation_control.contract.topics import TOPIC_CLOCK, TOPIC_PHASE, TOPIC_SCHEDULE, topic_odom
+from formation_control.core.scenario import load_scenario
 
 from .base import ConfigError, declare
 from .common import (
@@ -88,6 +91,7 @@ from .common import (
     wants_help,
 )
 from .conversions import odom_from_cdr
+from .guard import PublisherGuard
 from .recorder_inputs import adapted_qos, d_ac_of, msg_class, rclpy_qos
 
 __all__ = ["RecorderNode", "main"]
@@ -180,6 +184,13 @@ class RecorderNode(Node):
             d_ac = d_ac_of(scenario)
             self.tf = TfFromOdometry(self.bag, d_ac)
             self._odom_robot = {topic_odom(name): name for name in d_ac}
+        # foreign publishers on the recorded topics: named in the log and in the bag's
+        # custom_data (the analysis reports them; their messages cannot be told apart)
+        self.foreign: list[dict] = []
+        self.guard: PublisherGuard | None = None
+        if scenario:
+            self.guard = PublisherGuard(self, load_scenario(scenario), on_found=self._flag)
+            self.guard.watch(topics)
         self.discover = not topics
         for topic in topics:
             if stop_requested():
@@ -313,6 +324,15 @@ class RecorderNode(Node):
                 self.get_logger().info(f"recording {topic} ({graph[topic][0]})")
         if not self.discover and not self._pending and self._poll_timer is not None:
             self._poll_timer.cancel()
+
+    def _flag(self, found) -> None:
+        """A foreign publisher on a recorded topic: into ``custom_data.foreign_publishers``
+        (JSON: topic, node, why, and the log time it was seen at)."""
+        at = (self._clock_ns if self._clock_ns is not None else self._now_ns()) * 1e-9
+        self.foreign.append(
+            {"topic": found.topic, "node": found.node, "why": found.why, "seen_at": at}
+        )
+        self.bag.set_custom_data(FOREIGN_KEY, json.dumps(self.foreign))
 
     # ---- stopping
     def _on_phase(self, raw: bytes) -> None:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..bag.reader import BagError, read_run
+from ..bag.reader import BagError, foreign_publishers, read_run
 from ..bag.recovery import RecoveryError, bag_problem, recover_bag
 from ..contract.timing import step_indices
 from ..core.outputs import write_outputs
@@ -220,7 +220,9 @@ def analyze(bag: str | Path, out_dir: str | Path, scenario: Scenario | None = No
             raise BagError(f"bag {bag} lacks topic {topic_odom(missing[0])}")
     report = first_segment(run, scenario)
     result = result_from_run(run, scenario)
-    result.meta["coverage"] = coverage(run, scenario, _schedule(run), result.t, report, recovery)
+    result.meta["coverage"] = coverage(
+        run, scenario, _schedule(run), result.t, report, recovery, foreign_publishers(bag)
+    )
     if recovery is not None:
         result.meta["bag_recovery"] = recovery
     write_outputs(result, out_dir, paths=True)

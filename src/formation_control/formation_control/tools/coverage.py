@@ -15,8 +15,9 @@ them into its numbers:
 * :func:`coverage` compares the analysed interval with the planned duration
   (the announced schedule), names the robots whose stream stops early, the
   last phase the supervisor announced (a run that never reached ``finished``
-  was stopped), the restarts, and an unfinished bag's recovery; each finding
-  is also one line in ``warnings``.
+  was stopped), the restarts, an unfinished bag's recovery and the foreign
+  publishers the recorder saw on the recorded topics; each finding is also one
+  line in ``warnings``.
 """
 
 from __future__ import annotations
@@ -86,8 +87,10 @@ def coverage(
     t: np.ndarray,
     restarts: dict,
     recovery: dict | None = None,
+    foreign: list[dict] | None = None,
 ) -> dict:
-    """The ``coverage`` entry of metrics.json; see the module docstring."""
+    """The ``coverage`` entry of metrics.json; see the module docstring.  ``foreign``:
+    the foreign publishers the recorder saw (``bag.reader.foreign_publishers``)."""
     log_dt = 1.0 / float(scenario.log_rate)
     planned = float(sched.get("duration", scenario.schedule.duration))
     t_end = float(t[-1]) if len(t) else 0.0
@@ -138,6 +141,14 @@ def coverage(
             f"{name} restarted: its stamps go back {len(odom) - 1} time(s) ({spans}); "
             f"only the first segment is analysed (the fleet until {t_end:g} s)"
         )
+    for f in foreign or []:
+        seen = f.get("seen_at")
+        warnings.append(
+            f"{f['topic']} had a foreign publisher, node {f['node']}"
+            + (f" (seen at {seen:.3f} s)" if isinstance(seen, (int, float)) else "")
+            + ": its messages, if it sent any within the plausibility bounds, are in the "
+            "bag among the owner's and cannot be told apart (no publisher identity per message)"
+        )
     return {
         "planned_duration": planned,
         "analysed_from": float(t[0]) if len(t) else 0.0,
@@ -148,6 +159,7 @@ def coverage(
         "segment_analysed": "first",
         "streams": streams,
         "restarts": restarts,
+        "foreign_publishers": list(foreign or []),
         "complete": not warnings,
         "warnings": warnings,
     }

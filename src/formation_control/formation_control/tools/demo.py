@@ -316,14 +316,9 @@ def _analyze(args, scenario, sigs) -> int:
 
 def _recording_stopped(bag: Path) -> str:
     """Why the recorder stopped before the run ended (its bag's metadata), or ``""``."""
-    import yaml
+    from formation_control.bag.reader import custom_data
 
-    try:
-        meta = yaml.safe_load((bag / "metadata.yaml").read_text(encoding="utf-8"))
-        custom = meta["rosbag2_bagfile_information"].get("custom_data") or {}
-    except (OSError, ValueError, KeyError, TypeError, yaml.YAMLError):
-        return ""
-    return str(custom.get("recording_stopped") or "")
+    return str(custom_data(bag).get("recording_stopped") or "")
 
 
 def _coverage_lines(out: Path) -> None:
