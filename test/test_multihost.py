@@ -10,8 +10,8 @@ the lockstep bag, analysed by ``formation_analyze``, equals ``formation_sim
 over a lossy, delayed switch (``fastdds_profile_links.xml``, fast repair), and
 the traffic went over the links (the bridge's or the switch's port counters
 against each host's kernel counters of ``eth0``); and with the hosts started as a
-user would, ``formation_demo --only <share> --discovery subnet`` per host.  Skipped, with the reason,
-where namespaces cannot be built (not root, no /dev/net/tun).
+user would, ``formation_demo --only <share> --discovery subnet`` per host.  Skipped,
+with the reason, where namespaces cannot be built (not root, no /dev/net/tun).
 """
 
 from __future__ import annotations
