@@ -120,3 +120,37 @@ def test_a_release_stalled_in_a_c_call_still_ends_the_process(ros_env):
     assert STALL_EXIT <= ended < STALL_EXIT + 2.0, (ended, out)
     assert "stall_probe: releasing ROS still runs after" in out, out
     assert "Traceback" not in out and "Timeout" not in out, out
+
+
+_GOING_ON = """
+import sys, time
+from rclpy.task import Future
+from formation_control.nodes.common import RELEASE_TIMEOUT, STALL_EXIT, run_nodes
+
+def build():
+    import rclpy
+    done = Future()
+    done.set_result("finished")
+    return [rclpy.create_node("going_on")], done
+
+status = run_nodes("going_on", build)
+time.sleep(max(STALL_EXIT, RELEASE_TIMEOUT) + 1.0)  # past both watches of the release
+print(f"still here, status {status}", flush=True)
+sys.exit(7)
+"""
+
+
+def test_a_caller_goes_on_after_a_release(ros_env):
+    """run_nodes used as a library: once it has released ROS, neither the stall exit
+    nor the teardown watchdog ends the caller's process."""
+    proc = subprocess.run(
+        [sys.executable, "-c", _GOING_ON],
+        env=ros_env.env(),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 7, out
+    assert "still here, status 0" in out, out
+    assert "releasing ROS still runs" not in out and "Timeout" not in out, out

@@ -99,7 +99,7 @@ _IOLBF = 1
 _armed: list = []  # what the C timers point at must outlive them
 
 
-def _c_timer(libc, after: float, function, value) -> None:
+def _c_timer(libc, after: float, function, value) -> ctypes.c_void_p:
     event = _Sigevent()
     event.sigev_notify = _SIGEV_THREAD
     event.sigev_value = value
@@ -111,13 +111,17 @@ def _c_timer(libc, after: float, function, value) -> None:
     when.it_value.tv_sec = int(after)
     when.it_value.tv_nsec = int((after - int(after)) * 1e9)
     if libc.timer_settime(timer, 0, ctypes.byref(when), None) != 0:
+        libc.timer_delete(timer)
         raise OSError(ctypes.get_errno(), "timer_settime")
     _armed.append((event, timer, value))
+    return timer
 
 
-def leave_if_stalled(after: float, status: int, message: str) -> bool:
+def leave_if_stalled(after: float, status: int, message: str) -> Callable[[], None]:
     """If the process still runs ``after`` s from now, print ``message`` and end it
-    with ``status``, whatever the main thread is doing.  Returns whether it is armed.
+    with ``status``, whatever the main thread is doing.  Returns the function that
+    disarms it (call it once the guarded work is done; a no-op where it could not
+    be armed).
 
     For a teardown that has nothing left to lose (files closed, nodes destroyed):
     Fast DDS can busy-wait for tens of seconds while deleting a participant or an
@@ -126,19 +130,25 @@ def leave_if_stalled(after: float, status: int, message: str) -> bool:
     run, stopping at the same moment, send exactly those callbacks.  That wait holds
     the GIL, so no Python thread or signal handler can run: two POSIX timers
     (``SIGEV_THREAD``) call libc's ``puts`` and ``_exit`` in threads of their own.
-    Needs glibc; elsewhere it returns False (``watch_teardown``'s dump stays).
+    Needs glibc; elsewhere nothing is armed (``watch_teardown``'s dump stays).
     """
     _flush_std()  # what Python buffered: _exit does not flush
+    timers: list[ctypes.c_void_p] = []
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         line = ctypes.create_string_buffer(message.encode(errors="replace"))
-        libc.setvbuf(ctypes.c_void_p.in_dll(libc, "stdout"), None, _IOLBF, 0)
-        _c_timer(libc, after, libc.puts, ctypes.cast(line, ctypes.c_void_p))
-        _c_timer(libc, after + 0.02, libc._exit, status)
         _armed.append(line)
+        libc.setvbuf(ctypes.c_void_p.in_dll(libc, "stdout"), None, _IOLBF, 0)
+        timers.append(_c_timer(libc, after, libc.puts, ctypes.cast(line, ctypes.c_void_p)))
+        timers.append(_c_timer(libc, after + 0.02, libc._exit, status))
     except (OSError, AttributeError, ValueError):
-        return False
-    return True
+        pass
+
+    def disarm() -> None:
+        while timers:
+            libc.timer_delete(timers.pop())
+
+    return disarm
 
 
 def install_early(status: Callable[[int], int] = lambda _signum: 0) -> None:

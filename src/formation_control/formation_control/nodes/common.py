@@ -312,37 +312,45 @@ def release_ros(executor=None, nodes=(), status: int = 0, prog: str = "") -> Non
     :data:`STALL_EXIT` s ends the process with ``status`` and a line saying so
     (:func:`~formation_control.contract.signals.leave_if_stalled`).  Then the
     participant's shared-memory files stay behind (``tools/fastdds_shm.py`` removes
-    them).  Also watched by :func:`watch_teardown` (armed here if not yet).
+    them).  Also watched by :func:`watch_teardown` (armed here if not yet).  Both
+    watches end with the release, so a caller may go on afterwards.
     """
     import rclpy
 
     from ..contract.signals import leave_if_stalled
 
     watch_teardown()
-    leave_if_stalled(
+    disarm = leave_if_stalled(
         STALL_EXIT,
         status,
         f"{prog or 'formation_control'}: releasing ROS still runs after {STALL_EXIT} s "
         "(Fast DDS waits for a discovery callback, eProsima/Fast-DDS#6513): "
         "ending without it",
     )
-    for n in nodes:
-        try:
-            n.destroy_node()
-        except Exception:
-            pass
-    if executor is not None:
-        try:
-            executor.shutdown(timeout_sec=0.5)
-        except Exception:
-            pass
-    if rclpy.ok():
-        rclpy.try_shutdown()
-    gc.collect()  # nodes a stop left half-built hold the context until they are freed
     try:
-        rclpy.get_default_context().destroy()
-    except Exception:
-        pass
+        for n in nodes:
+            try:
+                n.destroy_node()
+            except Exception:
+                pass
+        if executor is not None:
+            try:
+                executor.shutdown(timeout_sec=0.5)
+            except Exception:
+                pass
+        if rclpy.ok():
+            rclpy.try_shutdown()
+        gc.collect()  # nodes a stop left half-built hold the context until they are freed
+        try:
+            rclpy.get_default_context().destroy()
+        except Exception:
+            pass
+    finally:
+        # the release is over: a caller that goes on (not exit_now) is not ended later
+        disarm()
+        import faulthandler
+
+        faulthandler.cancel_dump_traceback_later()
 
 
 SPIN_SLICE = 0.1  # s: the Python signal handler runs between slices at the latest
