@@ -68,3 +68,37 @@ def test_discovery_choices():
     assert discovery_environment("subnet") == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
     with pytest.raises(ValueError, match="one of localhost, subnet, not 'lan'"):
         discovery_environment("lan")
+
+
+def test_the_launch_file_signals_children_without_reaping_them():
+    """launch/formation.launch.py: a signal to a child goes straight to ``os.kill``;
+    ``Popen.send_signal`` would ``poll()`` first and reap a child that has just
+    exited, before asyncio's watcher (python/cpython#87744: launch then reports a
+    clean exit as "process has died ... exit code 255")."""
+    import importlib.util
+    import os
+    import signal
+    import subprocess
+    import sys
+    from asyncio import base_subprocess
+
+    if sys.version_info >= (3, 13):
+        pytest.skip("Python 3.13 signals asyncio children with os.kill itself")
+    path = SC.parents[1] / "src" / "formation_control" / "launch" / "formation.launch.py"
+    spec = importlib.util.spec_from_file_location("formation_launch", path)
+    launch_file = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(launch_file)
+    launch_file._signal_children_directly()
+
+    child = subprocess.Popen(["true"])
+    while True:  # exited, not reaped: what the watcher would collect
+        if os.waitid(os.P_PID, child.pid, os.WEXITED | os.WNOWAIT | os.WNOHANG):
+            break
+    transport = object.__new__(base_subprocess.BaseSubprocessTransport)
+    transport._proc, transport._returncode = child, None
+    transport.send_signal(signal.SIGINT)
+    transport.terminate()
+    transport._closed = True  # not a real transport: nothing to close
+    assert child.returncode is None  # nothing polled it
+    _, status = os.waitpid(child.pid, 0)  # still there for the watcher, exit status 0
+    assert os.waitstatus_to_exitcode(status) == 0

@@ -76,6 +76,38 @@ def _why(returncode):
     return f"exit code {returncode}"
 
 
+def _signal_children_directly():
+    """In this ``ros2 launch`` process: signal a child with ``os.kill``, not through
+    ``subprocess.Popen.send_signal``, whose ``poll()`` reaps a child that has just
+    exited before asyncio's child watcher does; the watcher then reports the clean
+    exit as "Unknown child process pid N, will report returncode 255" and launch says
+    the process died (python/cpython#87744, fixed in Python 3.13 in the same way).
+    Our nodes end within a fraction of a second of a Ctrl-C, so launch's own SIGINT
+    to them often arrives just after they exited."""
+    import sys
+
+    if sys.version_info >= (3, 13) or sys.platform == "win32":
+        return
+    from asyncio import base_subprocess
+
+    transport = base_subprocess.BaseSubprocessTransport
+    if getattr(transport, "_formation_direct_signals", False):
+        return
+
+    def send_signal(self, signum):
+        self._check_proc()
+        if self._returncode is None:
+            try:
+                os.kill(self._proc.pid, signum)
+            except ProcessLookupError:
+                pass
+
+    transport.send_signal = send_signal
+    transport.terminate = lambda self: self.send_signal(signal.SIGTERM)
+    transport.kill = lambda self: self.send_signal(signal.SIGKILL)
+    transport._formation_direct_signals = True
+
+
 def _launch_setup(context, *args, **kwargs):
     from launch.actions import EmitEvent, LogInfo, RegisterEventHandler
     from launch.event_handlers import OnProcessExit
@@ -91,6 +123,7 @@ def _launch_setup(context, *args, **kwargs):
     from formation_control.contract.topics import MODES
     from formation_control.core.scenario import ScenarioError, load_scenario
 
+    _signal_children_directly()
     unknown = sorted(set(context.launch_configurations) - set(ARGUMENTS))
     if unknown:
         raise LaunchArgumentError(
