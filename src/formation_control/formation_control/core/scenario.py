@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import ast
 import copy
+import hashlib
+import json
 import math
 import operator
 import re
@@ -31,8 +33,11 @@ __all__ = [
     "RobotSpec",
     "ScenarioSchedule",
     "ScenarioError",
+    "canonical_scenario",
     "check_run_bounds",
     "load_scenario",
+    "scenario_differences",
+    "scenario_digest",
     "parse_scenario",
     "parse_scenario_text",
 ]
@@ -581,3 +586,83 @@ def load_scenario(path: str | Path) -> Scenario:
         line = data[: err.start].count(b"\n") + 1
         raise ScenarioError(f"{p}: not UTF-8 text (byte {err.start}, line {line})") from None
     return parse_scenario_text(text, str(p))
+
+
+# ------------------------------------------------------------- canonical form
+_ROBOT_FIELDS = (
+    ("mass", "mass"),
+    ("inertia", "inertia"),
+    ("d_ac", "d_ac"),
+    ("delta", "delta"),
+    ("inertia_ratio", "inertia_ratio"),
+    ("initial_pose", "initial_pose"),
+    ("initial_velocity", "initial_velocity"),
+    ("exosystem.frequencies", "frequencies"),
+    ("exosystem.sigma", "sigma"),
+    ("exosystem.bias", "bias"),
+    ("exosystem.Psi", "Psi"),
+    ("exosystem.w0", "w0"),
+    ("internal_model.H", "H"),
+    ("internal_model.N", "N"),
+    ("gains.K_Z", "K_Z"),
+    ("gains.Gamma", "Gamma"),
+    ("initial_state.eta", "eta0"),
+    ("initial_state.zeta", "zeta0"),
+    ("initial_state.xi_hat", "xi_hat0"),
+)
+
+
+def _plain(value: Any) -> Any:
+    """Numbers and arrays as JSON-exact floats (``-0.0`` as ``0.0``), bools and strings as is,
+    ``None`` (``gains.Gamma: auto``) as ``"auto"``."""
+    if isinstance(value, (bool, str)):
+        return value
+    if value is None:
+        return "auto"
+    if isinstance(value, np.ndarray):
+        return [_plain(v) for v in value.tolist()] if value.ndim else float(value) + 0.0
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    return float(value) + 0.0
+
+
+def canonical_scenario(sc: Scenario) -> dict[str, Any]:
+    """What a run of ``sc`` depends on, as flat ``{key: value}`` after parsing and defaults.
+
+    Keys name the scenario file's keys (``controller.lambda_z``,
+    ``robots.robot_2.gains.K_Z``, ...) with every default and ``robot_defaults``
+    applied and every expression evaluated, so two files that describe the same
+    run (comments, key order, ``pi/2`` against ``1.5707963267948966``,
+    ``K_Z_nominal_mass_multiple: 50`` against the matrix ``K_Z``) have the same
+    canonical form.  ``name``, ``description`` and the path are not part of it.
+    """
+    out: dict[str, Any] = {
+        "controller.lambda_z": sc.lambda_z,
+        "controller.parametrization": sc.parametrization,
+        "controller.rate": sc.rate,
+        "simulation.log_rate": sc.log_rate,
+        "simulation.rtol": sc.rtol,
+        "simulation.atol": sc.atol,
+        "schedule.mismatch_time": sc.schedule.mismatch_time,
+        "schedule.adaptation_time": sc.schedule.adaptation_time,
+        "schedule.duration": sc.schedule.duration,
+        "graph.incidence": sc.graph.incidence,
+        "graph.z_star": sc.graph.z_star,
+        "robots": [r.name for r in sc.robots],
+    }
+    for r in sc.robots:
+        for key, attr in _ROBOT_FIELDS:
+            out[f"robots.{r.name}.{key}"] = getattr(r, attr)
+    return {k: _plain(v) for k, v in out.items()}
+
+
+def scenario_digest(sc: Scenario) -> str:
+    """SHA-256 (hex) of :func:`canonical_scenario`: equal exactly when the runs are."""
+    text = json.dumps(canonical_scenario(sc), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def scenario_differences(a: Scenario, b: Scenario) -> list[str]:
+    """The keys of :func:`canonical_scenario` in which ``a`` and ``b`` differ (sorted)."""
+    ca, cb = canonical_scenario(a), canonical_scenario(b)
+    return sorted(k for k in ca.keys() | cb.keys() if ca.get(k) != cb.get(k))
