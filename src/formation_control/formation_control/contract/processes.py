@@ -173,7 +173,7 @@ def _param_text(value: object) -> str:
         return "true" if value else "false"
     if isinstance(value, float):
         return repr(float(value))  # always with a '.', so ROS types it as a double
-    return str(value)
+    return str(value) or "''"  # rcl cannot parse an empty value; YAML '' is the empty string
 
 
 def ros_arguments(process: Process) -> list[str]:

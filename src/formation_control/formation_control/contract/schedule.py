@@ -3,7 +3,11 @@
 Everything a node needs to step: mode, rate, the step indices of the mismatch and
 adaptation switches (:func:`~formation_control.core.sampling.step_index`), the
 number of steps ``K`` and the log grid (:func:`~formation_control.core.sampling.log_every`),
-and the scenario file's text so that a bag is self-contained.
+the scenario file's text so that a bag is self-contained (and a node started
+without a file runs from it), and the digest of the canonical scenario
+(:func:`~formation_control.core.scenario.scenario_digest`) every node compares
+with its own.  It is published when the supervisor starts, before the fleet is
+ready, and again with ``start_time`` set when the run starts (:mod:`.fleet`).
 """
 
 from __future__ import annotations
@@ -12,7 +16,7 @@ import json
 from dataclasses import asdict, dataclass
 
 from formation_control.core.sampling import log_every, step_index
-from formation_control.core.scenario import Scenario
+from formation_control.core.scenario import Scenario, scenario_digest
 
 __all__ = ["Schedule"]
 
@@ -40,9 +44,10 @@ class Schedule:
     k_adaptation: int
     log_every: int
     adaptation: bool = True
-    start_time: float = 0.0  # realtime without use_sim_time: system time of step 0 [s]
+    start_time: float = 0.0  # the supervisor's system time at the start [s]; 0: not yet
     scenario_path: str = ""
     scenario_yaml: str = ""  # the scenario file's text, so a bag is self-contained
+    scenario_digest: str = ""  # scenario_digest of the supervisor's scenario
 
     @classmethod
     def from_scenario(cls, sc: Scenario, mode: str, rate: float, duration: float) -> Schedule:
@@ -60,6 +65,7 @@ class Schedule:
             log_every=log_every(rate, sc.log_rate),
             scenario_path=str(sc.path),
             scenario_yaml=_read_text(sc.path),
+            scenario_digest=scenario_digest(sc),
         )
 
     def to_json(self) -> str:

@@ -40,6 +40,11 @@ __all__ = [
     "TOPIC_SCHEDULE",
     "TOPIC_PHASE",
     "TOPIC_CLOCK",
+    "TOPIC_STATUS",
+    "TOPIC_REJOIN",
+    "QOS_REJOIN",
+    "QOS_STATUS",
+    "QOS_STATUS_READER",
     "TOPIC_MARKERS",
     "TOPIC_TF",
     "TOPIC_TF_STATIC",
@@ -49,6 +54,7 @@ __all__ = [
     "topic_control",
     "topic_disturbance",
     "topic_estimates",
+    "topic_checkpoint",
     "topic_edge",
     "topic_path",
     "frame_base",
@@ -82,13 +88,16 @@ TF = "tf2_msgs/msg/TFMessage"
 TOPIC_SCHEDULE = "/formation/schedule"
 TOPIC_PHASE = "/formation/phase"
 TOPIC_CLOCK = "/clock"
+TOPIC_STATUS = "/formation/status"
+TOPIC_REJOIN = "/formation/rejoin"
+# "aborted": the supervisor ended a run early (a process silent or refused; lockstep)
+PHASES = ("nominal", "mismatch", "adaptation", "finished", "aborted")
 TOPIC_MARKERS = "/formation/markers"
 #: written by the recorder from the odometry (no tf2 on the live graph)
 TOPIC_TF = "/tf"
 TOPIC_TF_STATIC = "/tf_static"
 #: the fixed frame of the odometry, the markers, the paths and /tf
 FRAME_WORLD = "world"
-PHASES = ("nominal", "mismatch", "adaptation", "finished")
 
 
 @dataclass(frozen=True)
@@ -107,6 +116,12 @@ QOS_DATA = QosSpec(1000)
 #: the schedule and the phase: a late joiner still gets the latest one
 QOS_LATCHED = QosSpec(1, transient_local=True)
 QOS_CLOCK = QosSpec(10)
+#: status reports: each writer keeps its last one for a late supervisor; the reader
+#: holds many, since the topic has one writer per node
+QOS_STATUS = QosSpec(1, transient_local=True)
+QOS_STATUS_READER = QosSpec(100, transient_local=True)
+#: rejoin hand-overs: one per robot may be pending at once
+QOS_REJOIN = QosSpec(64, transient_local=True)
 #: the 3D view (log rate): a viewer joining late misses frames, not the run
 QOS_VIEW = QosSpec(10)
 QOS_TF = QosSpec(100)
@@ -127,6 +142,10 @@ def topic_disturbance(name: str) -> str:
 
 def topic_estimates(name: str) -> str:
     return f"/{name}/estimates"
+
+
+def topic_checkpoint(name: str) -> str:
+    return f"/{name}/checkpoint"
 
 
 def topic_edge(l: int) -> str:
@@ -203,7 +222,26 @@ TOPICS: tuple[TopicSpec, ...] = (
         False,
     ),
     TopicSpec(
+        re.compile(r"^/robot_\w+/checkpoint$"),
+        STRING,
+        QOS_LATCHED,
+        "controller i (log rate, real time)",
+        "supervisor (holds it for robot i restarted)",
+        False,
+    ),
+    TopicSpec(
         re.compile(r"^/formation/schedule$"), STRING, QOS_LATCHED, "supervisor", "everyone", False
+    ),
+    TopicSpec(
+        re.compile(r"^/formation/rejoin$"),
+        STRING,
+        QOS_REJOIN,
+        "supervisor",
+        "a restarted robot (real time)",
+        False,
+    ),
+    TopicSpec(
+        re.compile(r"^/formation/status$"), STRING, QOS_STATUS, "every node", "supervisor", False
     ),
     TopicSpec(
         re.compile(r"^/formation/phase$"), STRING, QOS_LATCHED, "supervisor", "everyone", False
@@ -278,11 +316,12 @@ def publisher_node(sc: Scenario, topic: str) -> str | None:
     of :data:`TOPICS`), or ``None`` for a topic that no formation node reads.
 
     Per-step topics and estimates: plant i (odom, edges it is the positive end
-    of), controller i (control, estimates), the exosystem (disturbances); the
-    schedule, the phase and ``/clock``: the supervisor.  The recorder and the
-    visualizer only read these topics.
+    of), controller i (control, estimates, checkpoints), the exosystem
+    (disturbances); the schedule, the phase, ``/clock`` and the rejoin hand-overs:
+    the supervisor.  The recorder and the visualizer only read these topics.
+    ``/formation/status`` has a writer per node: ``None``.
     """
-    if topic in (TOPIC_SCHEDULE, TOPIC_PHASE, TOPIC_CLOCK):
+    if topic in (TOPIC_SCHEDULE, TOPIC_PHASE, TOPIC_CLOCK, TOPIC_REJOIN):
         return node_path(NODE_SUPERVISOR)
     g = sc.graph
     for l in range(g.n_edges):
@@ -292,7 +331,7 @@ def publisher_node(sc: Scenario, topic: str) -> str | None:
         ns = f"/{r.name}"
         if topic == topic_odom(r.name):
             return node_path(NODE_PLANT, ns)
-        if topic in (topic_control(r.name), topic_estimates(r.name)):
+        if topic in (topic_control(r.name), topic_estimates(r.name), topic_checkpoint(r.name)):
             return node_path(NODE_CONTROLLER, ns)
         if topic == topic_disturbance(r.name):
             return node_path(NODE_EXOSYSTEM)

@@ -1,0 +1,116 @@
+"""How the processes of a run agree to start, stay alive and rejoin (JSON on String topics).
+
+* ``/formation/status`` (:class:`Status`): every formation node reports its
+  state — ``waiting`` (for the schedule or its own matching), ``ready``,
+  ``running``, ``refused`` (scenario differs from the fleet's, or a lockstep
+  run it cannot join) — on every change and every :data:`HEARTBEAT_PERIOD`
+  seconds.  The supervisor starts the run when every node of
+  :func:`fleet_nodes` is ready, and its watchdog names a node whose status
+  has not arrived for ``watchdog_timeout`` seconds.
+* The start: the supervisor publishes ``/formation/schedule`` at once (its
+  ``start_time`` 0: the fleet's configuration, to check and match against) and
+  again, with ``start_time`` set, when every node is ready: the one event every
+  node starts on.  Real time is counted by each node from the moment it
+  received it (its own monotonic clock), not from the hosts' wall clocks;
+  ``start_time`` is the supervisor's system time then, against which a node
+  measures and reports its clock offset (plus the start's delivery delay).
+* ``/robot_i/checkpoint`` (:class:`Checkpoint`, latched): robot i's plant state
+  and controller states at a log step, from which a restarted robot process
+  rejoins a real-time run.  The writer of a robot's checkpoints dies with its
+  process, so the supervisor holds each robot's latest and hands it to the
+  restarted process on ``/formation/rejoin`` (:class:`Rejoin`, latched), with
+  its own run time, on which the restarted process sets its clock.  Only a
+  process that joins a running real-time run subscribes to it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from .topics import NODE_CONTROLLER, NODE_EXOSYSTEM, NODE_PLANT, node_path
+
+if TYPE_CHECKING:  # pragma: no cover
+    from formation_control.core.scenario import Scenario
+
+__all__ = [
+    "STATES",
+    "HEARTBEAT_PERIOD",
+    "WATCHDOG_TIMEOUT",
+    "CLOCK_OFFSET_WARN",
+    "REJOIN_DETAIL",
+    "Status",
+    "Checkpoint",
+    "Rejoin",
+    "fleet_nodes",
+    "EXOSYSTEM_PROCESS",
+]
+
+STATES = ("waiting", "ready", "running", "refused")
+HEARTBEAT_PERIOD = 0.25  # s between two status reports of a node
+WATCHDOG_TIMEOUT = 1.5  # s of silence after which the supervisor names a node
+CLOCK_OFFSET_WARN = 0.5  # s: a node warns when its clock and the supervisor's differ more
+#: the detail of a ``waiting`` status that asks the supervisor for the rejoin hand-over
+REJOIN_DETAIL = "rejoin: the robot's checkpoint"
+EXOSYSTEM_PROCESS = "exosystem"  # the exosystem's name in the fleet (a robot's: its own)
+
+
+class _Json:
+    """JSON text of a dataclass and back (``None`` for text that is not one)."""
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self))
+
+    @classmethod
+    def from_json(cls, text: str):
+        try:
+            d = json.loads(text)
+            return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d})
+        except (ValueError, TypeError, KeyError):
+            return None
+
+
+@dataclass
+class Status(_Json):
+    """One status report of node ``node`` (fully qualified name) of process ``process``."""
+
+    node: str
+    process: str
+    state: str
+    k: int = -1  # the node's step
+    detail: str = ""  # what it waits for, or why it refused
+
+    @classmethod
+    def from_json(cls, text: str) -> Status | None:
+        s = super().from_json(text)
+        return s if s is not None and s.state in STATES else None
+
+
+@dataclass
+class Checkpoint(_Json):
+    """Robot state at step ``k``: plant ``q``, ``nu``; controller states by name (η, ζ, ξ̂
+    and, with Γ auto, its statistics: ``core.kernel.KernelState``'s fields)."""
+
+    k: int
+    q: list
+    nu: list
+    controller: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Rejoin(_Json):
+    """For robot ``robot`` joining late: its last checkpoint (JSON) and the run time now."""
+
+    robot: str
+    run_time: float  # the supervisor's run time when it sent this [s]
+    checkpoint: str = ""  # Checkpoint JSON; empty: none yet (start from the initial state)
+
+
+def fleet_nodes(sc: Scenario) -> dict[str, str]:
+    """``{node: process}`` of the formation nodes the supervisor waits for and watches."""
+    out = {node_path(NODE_EXOSYSTEM): EXOSYSTEM_PROCESS}
+    for r in sc.robots:
+        out[node_path(NODE_PLANT, f"/{r.name}")] = r.name
+        out[node_path(NODE_CONTROLLER, f"/{r.name}")] = r.name
+    return out
