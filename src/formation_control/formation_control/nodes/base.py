@@ -1,5 +1,17 @@
-"""Base class of the formation nodes: parameters, schedule/phase, start barrier, drops,
-foreign publishers (:class:`~.guard.PublisherGuard`)."""
+"""Base class of the formation nodes: parameters, schedule/phase, start, status, drops,
+foreign publishers (:class:`~.guard.PublisherGuard`).
+
+A node's life (``contract/fleet.py``): it reports ``waiting`` on
+``/formation/status``; once the supervisor's schedule is in it compares the
+schedule's scenario digest with its own scenario's (a mismatch: ``refused``,
+one line naming the differing keys, exit 2), waits until its own publishers
+and subscriptions are matched (:meth:`FormationNode.barrier`,
+:meth:`FormationNode.barrier_sub`), reports ``ready``, and starts when the
+supervisor's schedule comes again with its ``start_time`` set.  A node whose
+first schedule is one already started joins a running run: in real time from
+the robot's checkpoint (:meth:`FormationNode.rejoin`), in lockstep never
+(refused).
+"""
 
 from __future__ import annotations
 
@@ -8,12 +20,36 @@ from collections.abc import Callable
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
+from formation_control.contract.fleet import (
+    CLOCK_OFFSET_WARN,
+    HEARTBEAT_PERIOD,
+    REJOIN_DETAIL,
+    Checkpoint,
+    Rejoin,
+    Status,
+)
 from formation_control.contract.schedule import Schedule
-from formation_control.contract.topics import QOS_LATCHED, TOPIC_PHASE, TOPIC_SCHEDULE
-from formation_control.core.scenario import Scenario
+from formation_control.contract.topics import (
+    QOS_LATCHED,
+    QOS_REJOIN,
+    QOS_STATUS,
+    TOPIC_PHASE,
+    TOPIC_REJOIN,
+    TOPIC_SCHEDULE,
+    TOPIC_STATUS,
+)
+from formation_control.core.scenario import (
+    Scenario,
+    ScenarioError,
+    parse_scenario_text,
+    scenario_differences,
+    scenario_digest,
+)
 
 from .common import ConfigError, check_mode, load_checked_scenario, qos_profile, resolve_rate
 from .guard import PublisherGuard
@@ -21,7 +57,10 @@ from .guard import PublisherGuard
 WAIT_LOG_PERIOD = 3.0  # s between "waiting for ..." lines before the start
 
 PARAMS = {
-    "scenario": ("", "path to the scenario YAML"),
+    "scenario": (
+        "",
+        "path to the scenario YAML; empty (robots, exosystem): the supervisor's, from its schedule",
+    ),
     "mode": ("lockstep", "lockstep (bit-exact with simulate_sampled) or realtime (timers, ZOH)"),
     "rate": (0.0, "control/plant rate in Hz; 0 = the scenario's controller.rate"),
     "expect_recorder": (False, "wait for formation_recorder's subscriptions at the start barrier"),
@@ -76,8 +115,59 @@ def declare(node: Node, extra: dict | None = None, common: bool = True) -> dict:
     return values
 
 
+def scenario_or_schedule(prog: str) -> Scenario | None:
+    """``None`` if the process's ``scenario`` parameter names a file (the nodes load it),
+    else the scenario of the supervisor's schedule, waited for (one file on one host).
+
+    rclpy must be initialized.  A short-lived node without parameter services reads
+    the parameter the way the nodes will and listens to ``/formation/schedule``.
+    """
+    import rclpy
+
+    probe = Node("_formation_scenario", start_parameter_services=False)
+    got: list[Schedule] = []
+
+    def on_schedule(msg: String) -> None:
+        sch = Schedule.from_json(msg.data)
+        if sch is not None and sch.scenario_yaml and not got:
+            got.append(sch)
+
+    try:
+        if declare(probe, {"scenario": PARAMS["scenario"]}, common=False)["scenario"]:
+            return None
+        probe.create_subscription(String, TOPIC_SCHEDULE, on_schedule, qos_profile(QOS_LATCHED))
+        probe.get_logger().info(
+            f"{prog}: no scenario file; waiting for the supervisor's schedule on {TOPIC_SCHEDULE}"
+        )
+        try:
+            while rclpy.ok() and not got:
+                rclpy.spin_once(probe, timeout_sec=0.1)
+        except KeyboardInterrupt:
+            pass
+    finally:
+        probe.destroy_node()
+    if not got:
+        raise ConfigError("stopped before the supervisor's schedule (and so the scenario) arrived")
+    try:
+        return parse_scenario_text(got[0].scenario_yaml, "the supervisor's schedule")
+    except ScenarioError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def fleet_mismatch(sc: Scenario, sch: Schedule) -> str | None:
+    """Why ``sc`` is not the scenario of the schedule ``sch``, or ``None`` if it is."""
+    if not sch.scenario_digest or sch.scenario_digest == scenario_digest(sc):
+        return None
+    try:
+        keys = scenario_differences(sc, parse_scenario_text(sch.scenario_yaml, "<schedule>"))
+    except ScenarioError:
+        keys = []
+    shown = ", ".join(keys[:6]) + (f" and {len(keys) - 6} more" if len(keys) > 6 else "")
+    return f"its scenario differs from the fleet's (the supervisor's) in {shown or 'its digest'}"
+
+
 class FormationNode(Node):
-    """Scenario + mode + rate parameters, schedule/phase subscriptions, start barrier."""
+    """Scenario + mode + rate parameters, schedule/phase/start, status reports."""
 
     def __init__(
         self,
@@ -100,20 +190,36 @@ class FormationNode(Node):
         self.schedule: Schedule | None = None
         self.phase = ""
         self.dropped = 0
-        self.ready = False  # schedule received and start barrier passed
+        self.ready = False  # schedule received and own matching done
+        self.running = False  # started (on the supervisor's start)
         self.finished = False
+        self.failure: tuple[int, str] | None = None  # (exit code, one line) for main()
         self.on_finished = None  # callable set by main()/tests
+        self.process = self.get_namespace().strip("/") or name
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._barrier_pubs: list[tuple] = []
+        self._barrier_subs: list[tuple] = []
         self._barrier_timer = None
         self._warned: dict[str, float] = {}
+        self._started = False  # the schedule with its start_time has arrived
+        self._start_mono = 0.0  # monotonic time of this node's step 0 [s]
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._rejoining = False
+        self.fleet_state = "waiting"
+        self.wait_detail = "the supervisor's schedule"
         self.guard = PublisherGuard(self, self.sc)  # foreign publishers of what it reads
         # the subscriptions rclpy made before the guard existed (with use_sim_time, the
         # time source's /clock, from Node.__init__): the guard's steady check covers them
         self.guard.watch(self.__dict__.get("_early_topics", []))
         latched = qos_profile(QOS_LATCHED)
+        self.pub_status = self.create_publisher(String, TOPIC_STATUS, qos_profile(QOS_STATUS))
         self.create_subscription(String, TOPIC_SCHEDULE, self._on_schedule, latched)
         self.create_subscription(String, TOPIC_PHASE, self._on_phase, latched)
+        self.create_timer(HEARTBEAT_PERIOD, self.report_status, clock=self._steady)
+        self.checkpoint: Checkpoint | None = None  # joining late: the state to go on from
+        self._rejoin: tuple[Rejoin, float] | None = None
+        self._rejoin_sub = None  # made only when joining a running real-time run
+        self._rejoin_timer = None
         self._wait_timer = self.create_timer(WAIT_LOG_PERIOD, self._log_waiting, clock=self._steady)
 
     def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
@@ -127,6 +233,27 @@ class FormationNode(Node):
             kwargs["event_callbacks"] = events
         return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
 
+    # ------------------------------------------------------------------ status
+    def report_status(self) -> None:
+        """Publish this node's :class:`~formation_control.contract.fleet.Status` (heartbeat)."""
+        detail = self.wait_detail if self.fleet_state == "waiting" else ""
+        if self.failure is not None:
+            detail = self.failure[1]
+        st = Status(self.get_fully_qualified_name(), self.process, self.fleet_state, self.k, detail)
+        self.pub_status.publish(String(data=st.to_json()))
+
+    k = -1  # the node's step (subclasses keep their own)
+
+    def refuse(self, why: str) -> None:
+        """Stop this node: ``refused`` to the supervisor, ``why`` as main()'s one line."""
+        if self.failure is not None:
+            return
+        self.failure = (2, f"{self.get_fully_qualified_name()}: {why}")
+        self.fleet_state = "refused"
+        self.report_status()
+        self.pub_status.wait_for_all_acked(Duration(seconds=1.0))  # the supervisor has it
+        self.finish()
+
     # ------------------------------------------------------------------ waiting
     def topic_source(self, topic: str) -> str:
         """Who publishes ``topic`` (for the waiting log); overridden where known."""
@@ -139,7 +266,9 @@ class FormationNode(Node):
             out.append(f"the supervisor's schedule on {TOPIC_SCHEDULE}")
         for sub in self.subscriptions:
             topic = sub.topic_name
-            if topic in (TOPIC_SCHEDULE, TOPIC_PHASE) or self.count_publishers(topic) > 0:
+            if topic in (TOPIC_SCHEDULE, TOPIC_PHASE, TOPIC_REJOIN):
+                continue
+            if self.count_publishers(topic) > 0:
                 continue
             src = self.topic_source(topic)
             out.append(f"a publisher on {topic}" + (f" ({src})" if src else ""))
@@ -159,11 +288,21 @@ class FormationNode(Node):
 
     # ------------------------------------------------------------ schedule/phase
     def _on_schedule(self, msg: String) -> None:
-        if self.schedule is not None:
+        if self._started or self.failure is not None:
             return
         sch = Schedule.from_json(msg.data)
         if sch is None:
             self.drop("schedule", "unparsable JSON")
+            return
+        if self.schedule is None:
+            self._take_schedule(sch)
+        if sch.start_time and self.schedule is not None:
+            self._on_start(sch.start_time)
+
+    def _take_schedule(self, sch: Schedule) -> None:
+        why = fleet_mismatch(self.sc, sch)
+        if why is not None:
+            self.refuse(why)
             return
         if sch.mode != self.mode:
             self.get_logger().warning(
@@ -177,12 +316,54 @@ class FormationNode(Node):
         self.schedule = sch
         self.h = 1.0 / sch.rate
         self.on_schedule(sch)
+        self.wait_detail = "its own publishers and subscriptions to match"
         self._barrier_timer = self.create_timer(0.005, self._check_barrier, clock=self._steady)
 
     def _on_phase(self, msg: String) -> None:
         self.phase = msg.data
-        if msg.data == "finished":
+        if msg.data == "aborted" and self.failure is None:
+            self.failure = (1, "")  # the supervisor's line says why
+            self.get_logger().info("the supervisor aborted the run")
+        if msg.data in ("finished", "aborted"):
             self.finish()
+
+    def _on_start(self, start_time: float) -> None:
+        """The schedule came with its ``start_time``: the run's step 0 is now."""
+        self._started, self._start_mono = True, time.monotonic()
+        # a start given before this node was ready was given without it: it joins late
+        self._rejoining = not self.ready
+        offset = time.time() - start_time
+        if not self._rejoining:
+            log = self.get_logger().warning if abs(offset) > CLOCK_OFFSET_WARN else None
+            (log or self.get_logger().info)(
+                f"start: this host's clock minus the supervisor's (+ the start's delivery) "
+                f"is {offset * 1e3:+.1f} ms; steps are timed from the start's arrival"
+            )
+        self._try_begin()
+
+    def _try_begin(self) -> None:
+        if self.running or not self._started or self.failure is not None:
+            return
+        if self.schedule is None or not self.ready:
+            return
+        if self._rejoining:
+            if self.mode == "lockstep":
+                self.refuse(
+                    "the lockstep run started without this node; a lockstep run cannot be "
+                    "rejoined (restart the whole run)"
+                )
+                return
+            if not self.rejoin():
+                self._await_rejoin()
+                return
+        self.running = True
+        self.fleet_state = "running"
+        self.report_status()
+        self.start()
+
+    def rejoined_at(self, run_time: float) -> None:
+        """Real time, joining late: the run is at ``run_time`` [s] on the supervisor's clock now."""
+        self._start_mono = time.monotonic() - run_time
 
     def finish(self) -> None:
         if not self.finished:
@@ -195,13 +376,81 @@ class FormationNode(Node):
         """Require ``pub`` to be matched with ``count`` subscriptions before starting."""
         self._barrier_pubs.append((pub, count))
 
+    def barrier_sub(self, sub, count: int = 1) -> None:
+        """Require ``sub`` to be matched with ``count`` publishers before starting."""
+        self._barrier_subs.append((sub, count))
+
+    def unmatched(self) -> list[str]:
+        """This node's own publishers and subscriptions not yet matched as required."""
+        out = [
+            f"{p.topic_name} ({p.get_subscription_count()}/{n} subscribers)"
+            for p, n in self._barrier_pubs
+            if p.get_subscription_count() < n
+        ]
+        return out + [
+            f"{s.topic_name} (no publisher)"
+            for s, n in self._barrier_subs
+            if s.get_publisher_count() < n
+        ]
+
     def _check_barrier(self) -> None:
-        if all(p.get_subscription_count() >= n for p, n in self._barrier_pubs):
-            self._barrier_timer.cancel()
-            self.destroy_timer(self._barrier_timer)
-            self._barrier_timer = None
-            self.ready = True
-            self.start()
+        missing = self.unmatched()
+        if missing:
+            self.wait_detail = "matching " + ", ".join(missing[:3])
+            return
+        self._barrier_timer.cancel()
+        self.destroy_timer(self._barrier_timer)
+        self._barrier_timer = None
+        self.ready = True
+        if self.fleet_state == "waiting":
+            self.fleet_state = "ready"
+        self.report_status()
+        self._try_begin()
+
+    # ------------------------------------------------------------------ rejoin
+    def _await_rejoin(self) -> None:
+        """Subscribe to the supervisor's hand-overs; once matched (so that the hand-over
+        arrives at once, and its run time is current) ask for it in the status."""
+        self.fleet_state = "waiting"
+        if self._rejoin_sub is None:
+            self._rejoin_sub = self.create_subscription(
+                String, TOPIC_REJOIN, self._on_rejoin, qos_profile(QOS_REJOIN), raw=True
+            )
+        if self._rejoin_sub.get_publisher_count() < 1:
+            self.wait_detail = f"matching {TOPIC_REJOIN}"
+            if self._rejoin_timer is None:
+                self._rejoin_timer = self.create_timer(0.01, self._await_rejoin, clock=self._steady)
+            return
+        if self._rejoin_timer is not None:
+            self._rejoin_timer.cancel()
+            self.destroy_timer(self._rejoin_timer)
+            self._rejoin_timer = None
+        if self.wait_detail != REJOIN_DETAIL:
+            self.wait_detail = REJOIN_DETAIL
+            self.report_status()  # the supervisor hands it over on this
+
+    def _on_rejoin(self, raw: bytes) -> None:
+        if self._rejoin is not None or self.running:
+            return
+        msg = Rejoin.from_json(deserialize_message(raw, String).data)
+        if msg is None or msg.robot != self.process:
+            return
+        self._rejoin = (msg, time.monotonic())
+        self._try_begin()
+
+    def rejoin(self) -> bool:
+        """Real time, joining late: the supervisor's clock (and a robot's last checkpoint);
+        ``False`` until the supervisor's hand-over has arrived."""
+        if self._rejoin is None:
+            return False
+        msg, arrived = self._rejoin
+        self.rejoined_at(msg.run_time + (time.monotonic() - arrived))
+        self.checkpoint = Checkpoint.from_json(msg.checkpoint) if msg.checkpoint else None
+        self.get_logger().info(
+            f"rejoining at t = {self.now_seconds():.2f} s from "
+            + (f"the checkpoint of step {self.checkpoint.k}" if self.checkpoint else "the start")
+        )
+        return True
 
     # -------------------------------------------------------------------- time
     @property
@@ -210,18 +459,18 @@ class FormationNode(Node):
         return self.rate_param if self.schedule is None else self.schedule.rate
 
     def now_seconds(self) -> float:
-        """Run time on this node's ROS clock [s]: sim time, or the system time since
-        the schedule's ``start_time`` (real time without ``use_sim_time``)."""
-        t = self.get_clock().now().nanoseconds * 1e-9
-        if not self.get_parameter("use_sim_time").value and self.schedule is not None:
-            t -= getattr(self.schedule, "start_time", 0.0) or 0.0
-        return t
+        """Run time [s]: sim time with ``use_sim_time``, else this host's monotonic clock
+        since the supervisor's start arrived (or, joining late, since the supervisor's
+        step 0 as its clock tells), so the hosts' wall clocks need not agree."""
+        if self._sim_time:
+            return self.get_clock().now().nanoseconds * 1e-9
+        return time.monotonic() - self._start_mono
 
     # --------------------------------------------------------------- overrides
     def on_schedule(self, sch: Schedule) -> None:  # set up step data
         pass
 
-    def start(self) -> None:  # barrier passed
+    def start(self) -> None:  # the run starts (or is joined)
         pass
 
     # ------------------------------------------------------------------- drops
@@ -247,4 +496,4 @@ class FormationNode(Node):
         self.get_logger().info(f"shutdown: dropped={self.dropped} foreign={self.guard.foreign}")
 
 
-__all__ = ["FormationNode", "declare", "ConfigError"]
+__all__ = ["FormationNode", "declare", "ConfigError", "fleet_mismatch", "scenario_or_schedule"]

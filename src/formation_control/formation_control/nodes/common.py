@@ -376,7 +376,9 @@ def run_nodes(prog: str, build, args=None) -> int:
     return 2.  A stop signal (SIGINT/SIGTERM) while the nodes are built stops
     the building (:class:`StopSignals`); while they spin it resolves the done
     future, so spinning ends normally.  Either way every node is destroyed, then
-    the context is shut down and destroyed (:func:`release_ros`); the status is 0.
+    the context is shut down and destroyed (:func:`release_ros`).  The status is
+    0, or a node's ``failure`` code (it refused to run, or the supervisor ended the
+    run early) after its one line on stderr.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -417,6 +419,12 @@ def run_nodes(prog: str, build, args=None) -> int:
             closer = getattr(n, "report", None)
             if closer is not None:
                 closer()
-        return 0
+        # a node that refused or a run that failed: its one line, a non-zero exit
+        failures = [f for f in (getattr(n, "failure", None) for n in nodes) if f is not None]
+        for _, line in failures[:1]:
+            if line:
+                print(f"{prog}: error: {line}", file=sys.stderr)
+        status = max((code for code, _ in failures), default=0)
+        return status
     finally:
         release_ros(executor, nodes, status, prog)

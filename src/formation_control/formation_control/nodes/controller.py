@@ -15,24 +15,30 @@ Its stepping strategy is one of:
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 
+from formation_control.contract.fleet import Checkpoint
 from formation_control.contract.timing import step_index
 from formation_control.contract.topics import (
     NODE_CONTROLLER,
+    QOS_LATCHED,
     frame_base,
+    topic_checkpoint,
     topic_control,
     topic_edge,
     topic_estimates,
     topic_odom,
 )
-from formation_control.core.kernel import RobotKernel
+from formation_control.core.kernel import KernelState, RobotKernel
 from formation_control.core.scenario import Scenario
 
 from . import conversions as cv
+from .common import qos_profile
 from .conversions import EdgeSample, OdomSample
 from .robot_base import QOS, RobotNode
 
@@ -57,19 +63,32 @@ class ControllerNode(RobotNode):
         # in-process with intra_process; the other incident edges always over DDS
         owned = {l for l in self.edges if int(self.graph.positive[l]) == self.i}
         if not self.intra_process:
-            self.create_subscription(Odometry, topic_odom(name), self.on_odom, QOS, raw=True)
+            self.barrier_sub(
+                self.create_subscription(Odometry, topic_odom(name), self.on_odom, QOS, raw=True)
+            )
         for l in self.edges:
             if self.intra_process and l in owned:
                 continue
-            self.create_subscription(
-                Odometry, topic_edge(l), lambda m, l=l: self.on_edge(l, m), QOS, raw=True
+            self.barrier_sub(
+                self.create_subscription(
+                    Odometry, topic_edge(l), lambda m, l=l: self.on_edge(l, m), QOS, raw=True
+                )
             )
+        # real time: the state a restarted process goes on from (held by the supervisor)
+        self.pub_checkpoint = self.create_publisher(
+            String, topic_checkpoint(name), qos_profile(QOS_LATCHED)
+        )
+        self._checkpoints = False  # set from the schedule's mode
         self.state = RobotKernel.state_of(self.group.initial_controller())
         self.k = 0
         self.stale = 0
         self.frame = frame_base(name)
         self._u_codec = cv.WrenchCodec(self.frame)
         self.stepping = self.STEPPING[self.mode](self)
+
+    def on_schedule(self, sch) -> None:
+        super().on_schedule(sch)
+        self._checkpoints = sch.mode == "realtime"
 
     # --------------------------------------------------------- subscriptions
     def on_odom(self, msg: bytes) -> None:
@@ -111,6 +130,9 @@ class ControllerNode(RobotNode):
         xi = self.state.xi_hat  # replaced, never modified, by update
         if k % sch.log_every == 0:
             self.record(k=k, q=q, nu=nu, u=out.u, xi=xi)
+            if self._checkpoints:
+                ckpt = Checkpoint(k, list(q), list(nu), asdict(self.state))
+                self.pub_checkpoint.publish(String(data=ckpt.to_json()))
         if not last:
             adaptation = (k >= sch.k_adaptation) and sch.adaptation
             # real time: the controller states advance over the steps that elapsed
@@ -170,7 +192,11 @@ class RealtimeController:
     def __init__(self, ctrl: ControllerNode):
         self.ctrl = ctrl
         self.odom: OdomSample | None = None
-        self.edges: dict[int, EdgeSample] = {}  # the latest sample of each incident edge
+        # the latest sample of each incident edge; until its first one arrives an edge
+        # counts with zero relative error (z = z*), so the controller drives from step 0
+        self.edges: dict[int, EdgeSample] = {
+            l: EdgeSample(-1, tuple(zs), (0.0, 0.0)) for l, zs in zip(ctrl.edges, ctrl.z_star)
+        }
         self.stale_seen: dict[int, int] = {}  # edge -> step of the last one counted stale
         self.timer = None
 
@@ -184,6 +210,9 @@ class RealtimeController:
         # with the in-process link the plant calls tick right after it has sensed a
         # step (sense -> compute -> actuate, as on a robot); otherwise a timer does
         c = self.ctrl
+        if c.checkpoint is not None:  # a restarted process: the robot's last η, ζ, ξ̂
+            c.state = KernelState(**c.checkpoint.controller)
+        c.k = c.start_step()
         if c.link is None:
             self.timer = c.create_timer(c.h, self.tick)
 
@@ -193,8 +222,8 @@ class RealtimeController:
         if c.k > sch.n_steps:
             return
         od = self.odom
-        e = [self.edges.get(l) for l in c.edges]
-        if od is None or any(x is None for x in e):
+        e = [self.edges[l] for l in c.edges]
+        if od is None:
             return
         now = c.now_seconds()
         if c.link is not None:
@@ -206,7 +235,7 @@ class RealtimeController:
         elapsed = max(1, min(k + 1 - c.k, c.max_catch_up)) if c.k > 0 else 1
         for l, x in zip(c.edges, e):
             age = now - x.k / sch.rate
-            if age > c.stale_age and self.stale_seen.get(l) != x.k:
+            if x.k >= 0 and age > c.stale_age and self.stale_seen.get(l) != x.k:
                 self.stale_seen[l] = x.k  # count each stale measurement once
                 c.stale += 1
                 c.warn_throttled(

@@ -21,6 +21,7 @@ import sys
 from geometry_msgs.msg import WrenchStamped
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+from formation_control.contract.fleet import EXOSYSTEM_PROCESS
 from formation_control.contract.timing import step_index
 from formation_control.contract.topics import (
     NODE_EXOSYSTEM,
@@ -35,7 +36,7 @@ from formation_control.core.group import RobotGroup
 from formation_control.core.scenario import Scenario
 
 from . import conversions as cv
-from .base import PARAMS, FormationNode
+from .base import PARAMS, FormationNode, scenario_or_schedule
 from .common import ConfigError, print_help, qos_profile, run_node, wants_help
 
 __all__ = ["ExosystemNode", "main"]
@@ -46,6 +47,7 @@ EXO_PARAMS = {"window": (200, "lockstep: steps the exosystem may run ahead of th
 class ExosystemNode(FormationNode):
     def __init__(self, scenario: Scenario | None = None, **kwargs):
         super().__init__(NODE_EXOSYSTEM, scenario=scenario, extra_params=EXO_PARAMS, **kwargs)
+        self.process = EXOSYSTEM_PROCESS  # its name in the fleet (contract.fleet.fleet_nodes)
         self.window = int(self.params["window"])
         if not 1 <= self.window < 1000:
             raise ConfigError(
@@ -65,7 +67,9 @@ class ExosystemNode(FormationNode):
             p = self.create_publisher(WrenchStamped, topic_disturbance(name), qos)
             self.barrier(p, exp[topic_disturbance(name)])
             self.pubs.append(p)
-        self.create_subscription(ClockMsg, TOPIC_CLOCK, self._on_clock, qos_profile(QOS_CLOCK))
+        self.barrier_sub(
+            self.create_subscription(ClockMsg, TOPIC_CLOCK, self._on_clock, qos_profile(QOS_CLOCK))
+        )
         self.k = 0  # next step to publish
         self.progress = 0
         self._codecs = [cv.WrenchCodec(frame_base(name)) for name in self.names]
@@ -118,7 +122,11 @@ class ExosystemNode(FormationNode):
 def main(args=None) -> int:
     if wants_help(args):
         return print_help("formation_exosystem", __doc__.split("\n\n")[0], {**PARAMS, **EXO_PARAMS})
-    return run_node("formation_exosystem", ExosystemNode, args)
+    return run_node(
+        "formation_exosystem",
+        lambda: ExosystemNode(scenario_or_schedule("formation_exosystem")),
+        args,
+    )
 
 
 if __name__ == "__main__":

@@ -72,21 +72,30 @@ class PlantNode(RobotNode):
         self._edge_codec = {
             l: cv.OdomCodec(frame_front(self.names[j]), frame_front(name)) for l, j in self.owned
         }
+        subs = []
         if not self.intra_process:
-            self.create_subscription(
-                WrenchStamped, topic_control(name), self.on_control, QOS, raw=True
+            subs.append(
+                self.create_subscription(
+                    WrenchStamped, topic_control(name), self.on_control, QOS, raw=True
+                )
             )
-        self.create_subscription(
-            WrenchStamped, topic_disturbance(name), self.on_disturbance, QOS, raw=True
+        subs.append(
+            self.create_subscription(
+                WrenchStamped, topic_disturbance(name), self.on_disturbance, QOS, raw=True
+            )
         )
         for j in self.neighbours:
-            self.create_subscription(
-                Odometry,
-                topic_odom(self.names[j]),
-                lambda m, j=j: self.on_neighbour(j, m),
-                QOS,
-                raw=True,
+            subs.append(
+                self.create_subscription(
+                    Odometry,
+                    topic_odom(self.names[j]),
+                    lambda m, j=j: self.on_neighbour(j, m),
+                    QOS,
+                    raw=True,
+                )
             )
+        for sub in subs:
+            self.barrier_sub(sub)
         q, nu = self.group.initial_plant()
         self.q, self.nu = q[0].tolist(), nu[0].tolist()  # (x_A, y_A, φ), (v_f, v_a) at self.k
         self.k = -1
@@ -240,7 +249,9 @@ class RealtimePlant:
 
     def start(self) -> None:
         p = self.plant
-        p.k = 0
+        if p.checkpoint is not None:  # a restarted process: the robot's last state
+            p.q, p.nu = list(p.checkpoint.q), list(p.checkpoint.nu)
+        p.k = p.start_step()
         self.sense(publish=True)
         self.timer = p.create_timer(p.h, self.tick)
 

@@ -338,8 +338,9 @@ class RecorderNode(Node):
     def _on_phase(self, raw: bytes) -> None:
         if not self.stop_on_finished or self._drain_timer is not None:
             return
-        if cdr_string(raw) == "finished":
-            self.get_logger().info(f"phase 'finished': stopping in {self.drain_time:.2f} s")
+        phase = cdr_string(raw)
+        if phase in ("finished", "aborted"):  # aborted: the supervisor ended the run early
+            self.get_logger().info(f"phase '{phase}': stopping in {self.drain_time:.2f} s")
             self._drain_timer = self.create_timer(
                 max(self.drain_time, 1e-3), self._drained, clock=self._steady
             )

@@ -21,18 +21,25 @@ arrival order across topics does not matter.  Step k:
   publishes odom (k+1).  After odom (K) and u_K nothing steps any more.
 
 Nothing steps before ``/formation/schedule`` arrives (step indices of the
-mismatch/adaptation switches, K, rate) and before every publisher is matched
-with the subscriptions the scenario graph implies (start barrier).
+mismatch/adaptation switches, K, rate; its scenario digest must be this
+process's), before each node's own publishers and subscriptions are matched as
+the scenario graph implies (it then reports ``ready`` on ``/formation/status``)
+and before the supervisor's start, the schedule again with its ``start_time``
+(``contract/fleet.py``).  Without a ``scenario`` file the process waits for the
+schedule and runs on its scenario text.
 
 Real-time mode: timers at the rate on the ROS clock.  With ``use_sim_time``
 the ROS clock is the supervisor's ``/clock``, which in real-time mode is the
-*wall clock* elapsed since the schedule was published, published at the
-log rate (see ``supervisor.py``); without it, the system clock minus the
-schedule's ``start_time``.  The plant integrates with the latest u and the
-latest disturbance sample (zero-order hold on both), the controller computes
-with the latest measurements; an incident edge whose stamp is older than
-``stale_age`` is counted as stale (throttled warning, the counter is printed
-at shutdown) and the controller still computes with the last data.
+supervisor's monotonic clock since the start, published at the log rate (see
+``supervisor.py``); without it, this host's monotonic clock since the start
+arrived (the hosts' wall clocks need not agree).  The plant integrates with the
+latest u and the latest disturbance sample (zero-order hold on both), the
+controller computes with the latest measurements (an incident edge without a
+measurement yet counts as at its target, zero relative error); an incident edge
+whose stamp is older than ``stale_age`` is counted as stale (throttled warning,
+the counter is printed at shutdown) and the controller still computes with the
+last data.  A robot process started while a real-time run is under way rejoins
+it from the robot's last checkpoint (the supervisor hands it over).
 
 Parameters (both nodes, read from each node's own parameters): ``scenario``
 (path), ``robot_id`` (e.g. robot_1), ``mode`` (lockstep|realtime), ``rate``
@@ -48,7 +55,7 @@ import sys
 
 from rclpy.node import Node
 
-from .base import PARAMS, declare
+from .base import PARAMS, declare, scenario_or_schedule
 from .common import ConfigError, print_help, run_nodes, wants_help
 from .controller import ControllerNode
 from .plant import PlantNode
@@ -106,7 +113,8 @@ def main(args=None) -> int:
         return print_help("formation_robot", __doc__.split("\n\n")[0], {**PARAMS, **ROBOT_PARAMS})
 
     def build():
-        nodes = build_robot(robot_id())
+        name = robot_id()
+        nodes = build_robot(name, scenario_or_schedule("formation_robot"))
         done = Future()
 
         def check():

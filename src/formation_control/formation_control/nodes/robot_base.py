@@ -10,6 +10,7 @@ plant and its controller in-process.
 
 from __future__ import annotations
 
+from formation_control.contract.timing import step_index
 from formation_control.contract.topics import (
     QOS_DATA,
     expected_subscribers,
@@ -71,6 +72,12 @@ class RobotNode(FormationNode):
         self.graph = self.sc.graph
         self.bounds = bounds(self.sc)  # plausibility limits of the decoded samples
         self.log: dict[str, list] = {}
+
+    def start_step(self) -> int:
+        """The step this node starts at: 0, or the run's current step when joining late."""
+        if self._rejoin is None:
+            return 0
+        return min(step_index(self.now_seconds(), self.step_rate), self.schedule.n_steps)
 
     def topic_source(self, topic: str) -> str:
         """Who publishes ``topic`` (the waiting log)."""

@@ -1,23 +1,38 @@
-"""``formation_supervisor``: start, clock, phases and end of a formation run.
+"""``formation_supervisor``: schedule, start, clock, phases, watchdog and end of a run.
 
-1. Waits until the graph is complete: every contract topic of the scenario
-   (odom, control, disturbance, estimates of each robot, every edge) has its
-   publisher and at least the subscriptions the graph implies (+ the recorder
-   when ``expect_recorder``), checked with ``count_publishers`` /
-   ``count_subscribers`` every 50 ms.
-2. Publishes ``/formation/schedule`` (JSON, transient-local) and
-   ``/formation/phase`` = ``nominal``.
+1. Publishes ``/formation/schedule`` (JSON, transient-local) at once: mode,
+   rate, steps, the scenario's text and its digest (every node compares it
+   with its own scenario and refuses to run on another; a node started
+   without a scenario file runs from this text).
+2. Waits until every node of the fleet (``contract.fleet.fleet_nodes``: the
+   exosystem, each robot's plant and controller) has reported ``ready`` on
+   ``/formation/status`` — each node reports it once its own publishers and
+   subscriptions are matched — and its own ``/robot_i/estimates``
+   subscriptions have their publishers; then publishes the one start event,
+   the schedule again with its ``start_time`` (this host's system time, against
+   which each node reports its clock offset), and ``/formation/phase`` =
+   ``nominal``.  A node that
+   refuses (its scenario differs) ends the run: phase ``aborted``, one error
+   line naming the node and the differing keys, exit 2.
 3. ``/clock``: lockstep — sim time = the progress of the slowest robot, seen
    through ``/robot_i/estimates`` (published at the log rate and at the final
-   step), published whenever it advances.  Realtime — the wall clock elapsed
-   since the schedule was published, published at the log rate.
+   step), published whenever it advances.  Realtime — the time elapsed since
+   the start on this host's monotonic clock, published at the log rate.
 4. Announces ``mismatch`` and ``adaptation`` when the sim time reaches those
    times, ``finished`` when every robot reported the final step (realtime:
-   or when the sim time passes the duration), lingers ``linger`` s so the
+   or 1 s after the sim time passed the duration), lingers ``linger`` s so the
    latched phase reaches everyone, and exits.
+5. Watchdog: a node whose status has not arrived for ``watchdog_timeout`` s
+   is named (its process, its last step).  Lockstep: the run cannot go on —
+   phase ``aborted`` (the recorder closes the bag, the nodes exit), one error
+   line, exit 1.  Real time: a warning, the others go on; a restarted robot
+   process gets the robot's last checkpoint (``/robot_i/checkpoint``, held
+   here and handed over on ``/formation/rejoin``) and rejoins; a process still
+   silent at the end makes the exit code 1.
 
 Parameters: ``scenario``, ``mode``, ``rate`` (0 = scenario's),
-``expect_recorder``, ``duration`` (0 = scenario's), ``linger`` (s).
+``expect_recorder``, ``duration`` (0 = scenario's), ``linger`` (s),
+``watchdog_timeout`` (s).
 """
 
 from __future__ import annotations
@@ -25,9 +40,17 @@ from __future__ import annotations
 import sys
 import time
 
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray, String
 
+from formation_control.contract.fleet import (
+    REJOIN_DETAIL,
+    WATCHDOG_TIMEOUT,
+    Rejoin,
+    Status,
+    fleet_nodes,
+)
 from formation_control.contract.schedule import Schedule
 from formation_control.contract.timing import step_index
 from formation_control.contract.topics import (
@@ -35,10 +58,15 @@ from formation_control.contract.topics import (
     QOS_CLOCK,
     QOS_DATA,
     QOS_LATCHED,
+    QOS_REJOIN,
+    QOS_STATUS_READER,
     TOPIC_CLOCK,
     TOPIC_PHASE,
+    TOPIC_REJOIN,
     TOPIC_SCHEDULE,
+    TOPIC_STATUS,
     expected_subscribers,
+    topic_checkpoint,
     topic_estimates,
 )
 from formation_control.core.scenario import Scenario
@@ -52,7 +80,14 @@ __all__ = ["SupervisorNode", "main"]
 SUP_PARAMS = {
     "duration": (0.0, "simulated duration [s]; 0 = the scenario's schedule.duration"),
     "linger": (0.5, "wall seconds to stay up after announcing 'finished'"),
+    "watchdog_timeout": (
+        WATCHDOG_TIMEOUT,
+        "seconds without a node's status after which the watchdog names it",
+    ),
 }
+
+
+RT_END_GRACE = 1.0  # s: real time, how long after the duration the supervisor waits for a robot
 
 
 class SupervisorNode(FormationNode):
@@ -67,36 +102,68 @@ class SupervisorNode(FormationNode):
         except ValueError as exc:  # the rate is off the scenario's log grid
             raise ConfigError(str(exc)) from None
         self.linger = float(self.params["linger"])
+        self.watchdog_timeout = float(self.params["watchdog_timeout"])
+        if not self.watchdog_timeout > 0:
+            raise ConfigError(
+                f"parameter 'watchdog_timeout' must be > 0, not {self.params['watchdog_timeout']}"
+            )
         self.names = [r.name for r in sc.robots]
-        self.expected = expected_subscribers(
-            sc, self.expect_recorder, self.intra_process, self.expect_visualizer
-        )
+        self.fleet = fleet_nodes(sc)  # node -> process
         latched = qos_profile(QOS_LATCHED)
         self.pub_schedule = self.create_publisher(String, TOPIC_SCHEDULE, latched)
         self.pub_phase = self.create_publisher(String, TOPIC_PHASE, latched)
         self.pub_clock = self.create_publisher(ClockMsg, TOPIC_CLOCK, qos_profile(QOS_CLOCK))
         self.progress = {n: -1 for n in self.names}
-        for n in self.names:
+        self.est_subs = [
             self.create_subscription(
                 Float64MultiArray,
                 topic_estimates(n),
                 lambda m, n=n: self._on_estimates(n, m),
                 qos_profile(QOS_DATA),
             )
+            for n in self.names
+        ]
         # the supervisor reports foreign publishers on every per-step topic of the run
-        self.guard.watch(self.expected)
+        self.guard.watch(
+            expected_subscribers(
+                sc, self.expect_recorder, self.intra_process, self.expect_visualizer
+            )
+        )
+        self.status: dict[str, tuple[Status, float]] = {}  # node -> (last status, arrival)
+        self.silent: dict[str, float] = {}  # node -> when the watchdog named it
+        self.lost: list[str] = []  # processes named by the watchdog, in order
+        self.checkpoints: dict[str, str] = {}  # robot -> latest checkpoint JSON
+        self.rejoins: set[str] = set()  # robots whose rejoin was handed over
+        self.create_subscription(
+            String, TOPIC_STATUS, self._on_status, qos_profile(QOS_STATUS_READER), raw=True
+        )
+        self.pub_rejoin = None
+        if self.own_schedule.mode == "realtime":
+            self.pub_rejoin = self.create_publisher(String, TOPIC_REJOIN, qos_profile(QOS_REJOIN))
+            for n in self.names:
+                self.create_subscription(
+                    String,
+                    topic_checkpoint(n),
+                    lambda raw, n=n: self.checkpoints.__setitem__(n, raw),
+                    latched,
+                    raw=True,
+                )
         self.started = False
         self.announced: list[str] = []
         self.clock_step = -1
         self._wall0 = 0.0
-        self._graph_timer = self.create_timer(0.05, self._check_graph, clock=self._steady)
+        self.schedule = self.own_schedule
+        self.h = 1.0 / self.own_schedule.rate
+        self.pub_schedule.publish(String(data=self.own_schedule.to_json()))
+        self._graph_timer = self.create_timer(0.05, self._check_fleet, clock=self._steady)
+        self.create_timer(0.1, self._watchdog, clock=self._steady)
         self._rt_timer = None
 
     def waiting_for(self) -> list[str]:
         miss = getattr(self, "_missing", None) or self.missing()
         if len(miss) > 10:
-            miss = miss[:10] + [f"{len(miss) - 10} more topics"]
-        return ["the graph: " + ", ".join(miss)] if miss else []
+            miss = miss[:10] + [f"{len(miss) - 10} more"]
+        return ["the fleet: " + ", ".join(miss)] if miss else []
 
     def _on_schedule(self, msg: String) -> None:  # our own schedule: nothing to do
         pass
@@ -104,18 +171,61 @@ class SupervisorNode(FormationNode):
     def _on_phase(self, msg: String) -> None:  # our own phases: nothing to do
         pass
 
+    def report_status(self) -> None:  # nobody watches the supervisor
+        pass
+
+    # ------------------------------------------------------------------ fleet
+    def _on_status(self, raw: bytes) -> None:
+        st = Status.from_json(deserialize_message(raw, String).data)
+        if st is None or st.node not in self.fleet:
+            return
+        self.status[st.node] = (st, time.monotonic())
+        process = self.fleet[st.node]
+        if st.node in self.silent:
+            del self.silent[st.node]
+            self.get_logger().warning(f"watchdog: {st.node} ({process}) reports again: {st.state}")
+        if st.state == "refused":
+            if not self.started or self.schedule.mode == "lockstep":
+                self.abort(2, f"{st.detail or st.node + ' refused'}; the run cannot start")
+            else:
+                self.warn_throttled(st.node, lambda: f"{st.detail}")
+        elif self.started and st.state == "waiting" and st.detail == REJOIN_DETAIL:
+            self._hand_over(process)
+
+    def _hand_over(self, robot: str) -> None:
+        """Give a restarted robot its last checkpoint and the run time (real time), once
+        both its nodes ask for it (each has matched the hand-over topic: it arrives now)."""
+        if self.pub_rejoin is None or robot in self.rejoins or robot not in self.progress:
+            return
+        nodes = [n for n, p in self.fleet.items() if p == robot]
+        if not all(n in self.status and self.status[n][0].detail == REJOIN_DETAIL for n in nodes):
+            return
+        self.rejoins.add(robot)
+        raw = self.checkpoints.get(robot)
+        ckpt = deserialize_message(raw, String).data if raw is not None else ""
+        run_time = time.monotonic() - self._wall0
+        self.pub_rejoin.publish(String(data=Rejoin(robot, run_time, ckpt).to_json()))
+        self.get_logger().info(
+            f"{robot} rejoins at t = {run_time:.2f} s "
+            + ("from its last checkpoint" if ckpt else "(no checkpoint yet: initial state)")
+        )
+
     def missing(self) -> list[str]:
-        """Contract topics still lacking their publisher or subscriptions."""
+        """Nodes of the fleet not ready yet, with what they wait for, and own subscriptions."""
         out = []
-        for topic, n_sub in self.expected.items():
-            if self.count_publishers(topic) < 1:
-                out.append(f"{topic} (no publisher)")
-            elif self.count_subscribers(topic) < n_sub:
-                out.append(f"{topic} ({self.count_subscribers(topic)}/{n_sub} subscribers)")
+        for node in self.fleet:
+            got = self.status.get(node)
+            if got is None:
+                out.append(f"{node} (no status yet)")
+            elif got[0].state not in ("ready", "running"):
+                out.append(f"{node} ({got[0].state}: {got[0].detail})")
+        out += [
+            f"{s.topic_name} (no publisher)" for s in self.est_subs if not s.get_publisher_count()
+        ]
         return out
 
-    def _check_graph(self) -> None:
-        if self.started:
+    def _check_fleet(self) -> None:
+        if self.started or self.failure is not None:
             return
         miss = self.missing()
         if miss:
@@ -125,31 +235,75 @@ class SupervisorNode(FormationNode):
         self.started = True
         self.ready = True  # nothing more to wait for
         sch = self.own_schedule
-        sch.start_time = time.time()
         self._wall0 = time.monotonic()
-        self.schedule = sch
-        self.h = 1.0 / sch.rate
+        sch.start_time = time.time()  # the start: the schedule again, with its start time
         self.pub_schedule.publish(String(data=sch.to_json()))
         self._announce("nominal")
         self._publish_clock(0)
         self.get_logger().info(
-            f"graph complete; schedule published: K={sch.n_steps} at {sch.rate:g} Hz ({sch.mode})"
+            f"graph complete (every node ready); started: K={sch.n_steps} at {sch.rate:g} Hz "
+            f"({sch.mode})"
         )
         if sch.mode == "realtime":
-            # real time: /clock follows the wall clock at the log rate (for the recorder
-            # and tools); the robots and the exosystem time themselves on the wall clock
+            # real time: /clock follows this host's clock at the log rate (for the recorder
+            # and tools); the others time their steps from the start's arrival
             self._rt_timer = self.create_timer(
                 1.0 / sch.log_rate, self._rt_tick, clock=self._steady
             )
 
+    def _watchdog(self) -> None:
+        if self.failure is not None or "finished" in self.announced:
+            return
+        now = time.monotonic()
+        for node, (st, t) in self.status.items():
+            if node in self.silent or now - t < self.watchdog_timeout:
+                continue
+            self.silent[node] = now
+            process = self.fleet[node]
+            what = f"{node} ({process}) has not reported for {now - t:.1f} s (last at step {st.k})"
+            if self.started and self.schedule.mode == "lockstep":
+                peers = [n for n, p in self.fleet.items() if p == process and n != node]
+                also = [n for n in peers if now - self.status.get(n, (None, 0.0))[1] >= 1.0]
+                names = ", ".join([node, *also])
+                self.abort(
+                    1,
+                    f"watchdog: {process} stopped ({names} silent for {now - t:.1f} s, last at "
+                    f"step {st.k}); a lockstep run cannot go on without it",
+                )
+                return
+            if process not in self.lost:
+                self.lost.append(process)
+            self.rejoins.discard(process)  # a restart of it may rejoin
+            self.get_logger().warning(f"watchdog: {what}; the others go on")
+
+    def abort(self, code: int, line: str) -> None:
+        """End the run early: phase ``aborted`` (the recorder closes its bag), exit ``code``."""
+        if self.failure is not None:
+            return
+        self.failure = (code, line)
+        self.get_logger().error(line)
+        self._announce("aborted")
+
+    # ------------------------------------------------------------- clock/phase
     def _announce(self, phase: str) -> None:
         if phase in self.announced:
             return
         self.announced.append(phase)
         self.pub_phase.publish(String(data=phase))
         self.get_logger().info(f"phase {phase}")
-        if phase == "finished":
-            self.create_timer(max(self.linger, 1e-3), self.finish, clock=self._steady)
+        if phase in ("finished", "aborted"):
+            if phase == "finished":
+                still = [p for p in self.lost if self._silent_process(p)]
+                if still:
+                    self.failure = (1, f"watchdog: lost during the run: {', '.join(still)}")
+            # aborted: stay longer, so that a node still starting up sees the latched phase
+            linger = (
+                self.linger if phase == "finished" else max(self.linger, 2 * self.watchdog_timeout)
+            )
+            self.create_timer(max(linger, 1e-3), self.finish, clock=self._steady)
+
+    def _silent_process(self, process: str) -> bool:
+        return any(self.fleet[n] == process for n in self.silent)
 
     def _publish_clock(self, k: int) -> None:
         if k <= self.clock_step:
@@ -170,7 +324,7 @@ class SupervisorNode(FormationNode):
         if got is None:
             self.drop(topic_estimates(name), "non-finite or unlabelled estimates")
             return
-        if not self.started:
+        if not self.started or self.failure is not None:
             return
         self.progress[name] = max(self.progress[name], got[0])
         slowest = min(self.progress.values())
@@ -183,7 +337,9 @@ class SupervisorNode(FormationNode):
         sch = self.schedule
         k = step_index(time.monotonic() - self._wall0, sch.rate)
         self._publish_clock(min(k, sch.n_steps + sch.log_every))
-        if k > sch.n_steps + sch.log_every:
+        # every node's step 0 is the start's arrival there, a little after ours: the
+        # robots' final estimates end the run (_on_estimates); this is for a lost one
+        if k > sch.n_steps + sch.log_every + step_index(RT_END_GRACE, sch.rate):
             self._announce("finished")
 
 
