@@ -93,7 +93,13 @@ def result_from_run(run: dict, scenario: Scenario) -> Result:
     every = int(round(rate / scenario.log_rate))
     names = [r.name for r in scenario.robots]
     robots = run["robot"]
-    t_end = min(float(robots[n]["t_odom"].max()) for n in names)
+    # the last step every robot's odom, control and disturbance reached (a run that
+    # ended early, e.g. a robot killed between its odom and its control, ends there)
+    t_end = min(
+        float(robots[n][key].max()) if robots[n][key].size else 0.0
+        for n in names
+        for key in ("t_odom", "t_u", "t_d")
+    )
     n_log = int(np.floor(t_end * scenario.log_rate + 1e-9))
     steps = np.arange(n_log + 1) * every
     t = steps / rate
