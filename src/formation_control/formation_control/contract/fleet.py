@@ -80,6 +80,7 @@ class Status(_Json):
     state: str
     k: int = -1  # the node's step
     detail: str = ""  # what it waits for, or why it refused
+    instance: str = ""  # this process's start (random): a restart is a new instance
 
     @classmethod
     def from_json(cls, text: str) -> Status | None:
@@ -100,11 +101,14 @@ class Checkpoint(_Json):
 
 @dataclass
 class Rejoin(_Json):
-    """For robot ``robot`` joining late: its last checkpoint (JSON) and the run time now."""
+    """For the process ``instance`` of robot ``robot`` joining late: the robot's last
+    checkpoint (JSON) and the run time now (a hand-over to an earlier restart, still in
+    the topic's history, is not this process's)."""
 
     robot: str
     run_time: float  # the supervisor's run time when it sent this [s]
     checkpoint: str = ""  # Checkpoint JSON; empty: none yet (start from the initial state)
+    instance: str = ""  # the Status.instance it answers
 
 
 def fleet_nodes(sc: Scenario) -> dict[str, str]:

@@ -16,6 +16,7 @@ the robot's checkpoint (:meth:`FormationNode.rejoin`), in lockstep never
 from __future__ import annotations
 
 import time
+import uuid
 from collections.abc import Callable
 
 from rcl_interfaces.msg import ParameterDescriptor
@@ -54,6 +55,8 @@ from formation_control.core.scenario import (
 from .common import ConfigError, check_mode, load_checked_scenario, qos_profile, resolve_rate
 from .guard import PublisherGuard
 
+#: this process's instance in the fleet's status reports (a restart is a new one)
+INSTANCE = uuid.uuid4().hex[:12]
 WAIT_LOG_PERIOD = 3.0  # s between "waiting for ..." lines before the start
 
 PARAMS = {
@@ -239,7 +242,8 @@ class FormationNode(Node):
         detail = self.wait_detail if self.fleet_state == "waiting" else ""
         if self.failure is not None:
             detail = self.failure[1]
-        st = Status(self.get_fully_qualified_name(), self.process, self.fleet_state, self.k, detail)
+        name = self.get_fully_qualified_name()
+        st = Status(name, self.process, self.fleet_state, self.k, detail, INSTANCE)
         self.pub_status.publish(String(data=st.to_json()))
 
     k = -1  # the node's step (subclasses keep their own)
@@ -433,7 +437,7 @@ class FormationNode(Node):
         if self._rejoin is not None or self.running:
             return
         msg = Rejoin.from_json(deserialize_message(raw, String).data)
-        if msg is None or msg.robot != self.process:
+        if msg is None or msg.robot != self.process or msg.instance != INSTANCE:
             return
         self._rejoin = (msg, time.monotonic())
         self._try_begin()

@@ -133,7 +133,7 @@ class SupervisorNode(FormationNode):
         self.silent: dict[str, float] = {}  # node -> when the watchdog named it
         self.lost: list[str] = []  # processes named by the watchdog, in order
         self.checkpoints: dict[str, str] = {}  # robot -> latest checkpoint JSON
-        self.rejoins: set[str] = set()  # robots whose rejoin was handed over
+        self.rejoins: set[str] = set()  # process instances whose rejoin was handed over
         self.create_subscription(
             String, TOPIC_STATUS, self._on_status, qos_profile(QOS_STATUS_READER), raw=True
         )
@@ -190,21 +190,25 @@ class SupervisorNode(FormationNode):
             else:
                 self.warn_throttled(st.node, lambda: f"{st.detail}")
         elif self.started and st.state == "waiting" and st.detail == REJOIN_DETAIL:
-            self._hand_over(process)
+            self._hand_over(process, st.instance)
 
-    def _hand_over(self, robot: str) -> None:
-        """Give a restarted robot its last checkpoint and the run time (real time), once
-        both its nodes ask for it (each has matched the hand-over topic: it arrives now)."""
-        if self.pub_rejoin is None or robot in self.rejoins or robot not in self.progress:
+    def _hand_over(self, robot: str, instance: str) -> None:
+        """Give a restarted robot process its robot's last checkpoint and the run time (real
+        time), once both its nodes ask for it (each has matched the hand-over topic, so it
+        arrives now)."""
+        if self.pub_rejoin is None or instance in self.rejoins or robot not in self.progress:
             return
-        nodes = [n for n, p in self.fleet.items() if p == robot]
-        if not all(n in self.status and self.status[n][0].detail == REJOIN_DETAIL for n in nodes):
+        asking = [self.status.get(n, (None,))[0] for n, p in self.fleet.items() if p == robot]
+        if not all(
+            st is not None and st.detail == REJOIN_DETAIL and st.instance == instance
+            for st in asking
+        ):
             return
-        self.rejoins.add(robot)
+        self.rejoins.add(instance)
         raw = self.checkpoints.get(robot)
         ckpt = deserialize_message(raw, String).data if raw is not None else ""
         run_time = time.monotonic() - self._wall0
-        self.pub_rejoin.publish(String(data=Rejoin(robot, run_time, ckpt).to_json()))
+        self.pub_rejoin.publish(String(data=Rejoin(robot, run_time, ckpt, instance).to_json()))
         self.get_logger().info(
             f"{robot} rejoins at t = {run_time:.2f} s "
             + ("from its last checkpoint" if ckpt else "(no checkpoint yet: initial state)")
@@ -273,7 +277,6 @@ class SupervisorNode(FormationNode):
                 return
             if process not in self.lost:
                 self.lost.append(process)
-            self.rejoins.discard(process)  # a restart of it may rejoin
             self.get_logger().warning(f"watchdog: {what}; the others go on")
 
     def abort(self, code: int, line: str) -> None:
