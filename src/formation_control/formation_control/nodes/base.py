@@ -172,6 +172,10 @@ def fleet_mismatch(sc: Scenario, sch: Schedule) -> str | None:
 class FormationNode(Node):
     """Scenario + mode + rate parameters, schedule/phase/start, status reports."""
 
+    #: a node of the fleet (``contract.fleet.fleet_nodes``): it reports its status and
+    #: may join a running run only as a rejoin; a viewer (``False``) joins at any time
+    FLEET = True
+
     def __init__(
         self,
         name: str,
@@ -239,6 +243,8 @@ class FormationNode(Node):
     # ------------------------------------------------------------------ status
     def report_status(self) -> None:
         """Publish this node's :class:`~formation_control.contract.fleet.Status` (heartbeat)."""
+        if not self.FLEET:
+            return
         detail = self.wait_detail if self.fleet_state == "waiting" else ""
         if self.failure is not None:
             detail = self.failure[1]
@@ -335,7 +341,7 @@ class FormationNode(Node):
         """The schedule came with its ``start_time``: the run's step 0 is now."""
         self._started, self._start_mono = True, time.monotonic()
         # a start given before this node was ready was given without it: it joins late
-        self._rejoining = not self.ready
+        self._rejoining = self.FLEET and not self.ready
         offset = time.time() - start_time
         if not self._rejoining:
             log = self.get_logger().warning if abs(offset) > CLOCK_OFFSET_WARN else None

@@ -117,6 +117,8 @@ def scene_markers(sc: Scenario, s: Scene, stamp) -> MarkerArray:
 
 
 class VisualizerNode(FormationNode):
+    FLEET = False  # a viewer: started at any time, nobody waits for it
+
     def __init__(self, scenario: Scenario | None = None, **kwargs):
         super().__init__(
             "formation_visualizer", scenario=scenario, extra_params=VIS_PARAMS, **kwargs
