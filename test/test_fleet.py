@@ -1,0 +1,292 @@
+"""The fleet as a user starts it by hand, one process each (issue #13 items 2, 3, 5).
+
+* The records: the scenario digest is the same for two files that describe
+  the same run and the differing keys are named otherwise; status, checkpoint
+  and rejoin records survive their JSON; the schedule carries the start.
+
+* One configuration: a robot started on a scenario whose K_Z differs from the
+  supervisor's is refused with one line naming the node and the key, and the
+  run does not start; a robot started without a scenario file runs from the
+  supervisor's schedule and the lockstep bag still equals ``formation_sim
+  --time sampled`` to 1e-9.
+* Faults: the supervisor's watchdog names a killed robot within 2 s — in
+  lockstep the run ends (exit 1, the recorder closes the bag, the analysis
+  reports the early end), in real time the others go on, and a restarted
+  robot process rejoins from its checkpoint and the formation error returns
+  to its floor.
+
+The processes are the installed executables with the parameters of
+``contract/processes.py`` (what ``formation_demo`` starts), on this host.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from formation_control.contract.processes import ros_arguments, run_processes
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIO = REPO / "config" / "paper_scenario.yaml"
+ROBOTS = ["robot_1", "robot_2", "robot_3", "robot_4"]
+LOG_TIME = re.compile(r"\[(\d+\.\d+)\] \[formation_supervisor\]: (.*)")
+
+pytestmark = pytest.mark.skipif(
+    shutil.which("formation_robot") is None, reason="not installed (source scripts/env.sh)"
+)
+
+
+class Fleet:
+    """The processes of a run, started one by one, each with its own log file."""
+
+    def __init__(self, tmp: Path, env: dict, **run) -> None:
+        self.tmp, self.env = tmp, env
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.spec = {p.name: p for p in run_processes(robot_names=ROBOTS, visualize=False, **run)}
+
+    def start(self, name: str, **override) -> subprocess.Popen:
+        p = self.spec[name]
+        params = {k: v for k, v in {**p.parameters, **override}.items() if v is not None}
+        proc = type(p)(p.name, p.executable, params, p.namespace, p.required)
+        log = open(self.tmp / f"{name}.log", "ab")
+        self.procs[name] = subprocess.Popen(
+            [shutil.which(p.executable), *ros_arguments(proc)],
+            stdout=log, stderr=subprocess.STDOUT, env=self.env, stdin=subprocess.DEVNULL,
+        )  # fmt: skip
+        return self.procs[name]
+
+    def start_all(self, **overrides) -> None:
+        for name in self.spec:
+            self.start(name, **overrides.get(name, {}))
+
+    def log(self, name: str) -> str:
+        return (self.tmp / f"{name}.log").read_text(errors="replace")
+
+    def supervisor_line(self, pattern: str, timeout: float) -> tuple[float, str] | None:
+        """``(log time, text)`` of the supervisor's first line matching ``pattern``."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for m in LOG_TIME.finditer(self.log("supervisor")):
+                if re.search(pattern, m.group(2)):
+                    return float(m.group(1)), m.group(2)
+            time.sleep(0.05)
+        return None
+
+    def wait(self, name: str, timeout: float) -> int:
+        return self.procs[name].wait(timeout=timeout)
+
+    def stop(self) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        end = time.monotonic() + 5
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=max(0.1, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+@pytest.fixture
+def fleet(ros_env, tmp_path):
+    made = []
+
+    def make(**run) -> Fleet:
+        f = Fleet(tmp_path, ros_env.env(), scenario_path=SCENARIO, **run)
+        made.append(f)
+        return f
+
+    yield make
+    for f in made:
+        f.stop()
+
+
+def _error_lines(text: str) -> list[str]:
+    return [ln for ln in text.splitlines() if ": error: " in ln]
+
+
+def _tool(*argv) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [shutil.which(argv[0]), *map(str, argv[1:])], capture_output=True, text=True, timeout=300
+    )
+
+
+# ------------------------------------------------------------ the fleet's records
+def test_digest_ignores_the_form_and_names_the_differing_keys():
+    import math
+
+    from formation_control.core.scenario import (
+        parse_scenario_text,
+        scenario_differences,
+        scenario_digest,
+    )
+
+    text = SCENARIO.read_text()
+    paper = parse_scenario_text(text)
+    # a comment, an evaluated expression, an int for a float: the same run
+    same = "# another host's copy\n" + text.replace("[5, 5, pi/3]", f"[5.0, 5, {math.pi / 3!r}]")
+    assert scenario_digest(parse_scenario_text(same)) == scenario_digest(paper)
+    k40 = text.replace(
+        "  - name: robot_2\n", "  - name: robot_2\n    gains: {K_Z_nominal_mass_multiple: 40}\n"
+    )
+    other = parse_scenario_text(k40)
+    assert scenario_digest(other) != scenario_digest(paper)
+    assert scenario_differences(paper, other) == ["robots.robot_2.gains.K_Z"]
+    auto = parse_scenario_text(re.sub(r"    Gamma:\n(      .*\n)+", "    Gamma: auto\n", text))
+    assert auto.robots[0].Gamma is None  # Γ auto has a canonical form too
+    assert scenario_differences(paper, auto) == [f"robots.{r}.gains.Gamma" for r in ROBOTS]
+
+
+def test_fleet_records_round_trip():
+    from dataclasses import asdict
+
+    from formation_control.contract.fleet import Checkpoint, Rejoin, Status, fleet_nodes
+    from formation_control.contract.schedule import Schedule
+    from formation_control.core.group import RobotGroup
+    from formation_control.core.kernel import KernelState, RobotKernel
+    from formation_control.core.scenario import load_scenario, scenario_digest
+
+    sc = load_scenario(SCENARIO)
+    assert fleet_nodes(sc) == {
+        "/formation_exosystem": "exosystem",
+        **{f"/{r}/{n}": r for r in ROBOTS for n in ("plant", "controller")},
+    }
+    st = Status("/robot_2/plant", "robot_2", "ready", 7)
+    assert Status.from_json(st.to_json()) == st
+    assert Status.from_json('{"node": "/x", "process": "x", "state": "dancing"}') is None
+    assert Status.from_json("not json") is None and Rejoin.from_json("[1]") is None
+    state = RobotKernel.state_of(RobotGroup(sc, [1]).initial_controller())
+    ckpt = Checkpoint(10, [1.0, 2.0, 0.5], [0.1, 0.0], asdict(state))
+    back = Checkpoint.from_json(Rejoin("robot_2", 3.5, ckpt.to_json(), "a1").checkpoint)
+    assert KernelState(**back.controller) == state and back.q == ckpt.q
+    sch = Schedule.from_scenario(sc, "lockstep", 1000.0, 2.0)
+    assert sch.start_time == 0.0 and sch.scenario_digest == scenario_digest(sc)  # not started
+    sch.start_time = 1.5e9
+    assert Schedule.from_json(sch.to_json()) == sch
+
+
+# ------------------------------------------------------------------ one config
+def test_robot_with_another_K_Z_is_refused_with_one_line(fleet, tmp_path):
+    text = SCENARIO.read_text()
+    other = tmp_path / "k40.yaml"
+    k40 = "  - name: robot_2\n    gains: {K_Z_nominal_mass_multiple: 40}\n"
+    other.write_text(text.replace("  - name: robot_2\n", k40))
+    f = fleet(mode="lockstep", duration=2.0)
+    f.start_all(robot_2={"scenario": str(other)})
+    assert f.wait("robot_2", 60) == 2
+    lines = _error_lines(f.log("robot_2"))
+    assert len(lines) == 1, f.log("robot_2")
+    assert "/robot_2/" in lines[0] and "robots.robot_2.gains.K_Z" in lines[0], lines
+    assert "Traceback" not in f.log("robot_2")
+    # the supervisor names it and the run never starts; the others stop too
+    assert f.wait("supervisor", 30) == 2
+    sup = _error_lines(f.log("supervisor"))
+    assert len(sup) == 1 and "robots.robot_2.gains.K_Z" in sup[0], f.log("supervisor")[-2000:]
+    assert "graph complete" not in f.log("supervisor")
+    for name in ("robot_1", "robot_3", "exosystem"):
+        assert f.wait(name, 30) != 0, name
+
+
+def test_robot_without_a_file_runs_from_the_schedule(fleet, tmp_path):
+    from test_demo import assert_csv_close
+
+    bag = tmp_path / "bag"
+    f = fleet(mode="lockstep", duration=1.0, bag=bag)
+    f.start_all(robot_3={"scenario": None})  # no file: the parameter's default, empty
+    assert f.wait("supervisor", 240) == 0, f.log("supervisor")[-2000:]
+    assert f.wait("recorder", 60) == 0
+    assert "no scenario file; waiting for the supervisor's schedule" in f.log("robot_3")
+    ref = tmp_path / "ref"
+    got = _tool("formation_sim", "--scenario", SCENARIO, "--out", ref, "--time", "sampled",
+                "--duration", 1.0, "--quiet")  # fmt: skip
+    assert got.returncode == 0, got.stderr
+    got = _tool("formation_analyze", bag, "--out", tmp_path / "analysis")
+    assert got.returncode == 0, got.stderr
+    assert_csv_close(tmp_path / "analysis" / "timeseries.csv", ref / "timeseries.csv")
+
+
+# ---------------------------------------------------------------------- faults
+def _started(f: Fleet) -> float:
+    got = f.supervisor_line(r"^graph complete", 120)
+    assert got is not None, f.log("supervisor")[-3000:]
+    return got[0]
+
+
+def test_watchdog_ends_a_lockstep_run_naming_the_killed_robot(fleet, tmp_path):
+    import json
+
+    bag = tmp_path / "bag"
+    f = fleet(mode="lockstep", duration=30.0, bag=bag)
+    f.start_all()
+    _started(f)
+    time.sleep(2.0)
+    f.procs["robot_2"].kill()
+    killed = time.time()
+    named = f.supervisor_line(r"watchdog: robot_2", 10)
+    assert named is not None, f.log("supervisor")[-3000:]
+    assert named[0] - killed < 2.0, (named, killed)
+    assert f.wait("supervisor", 30) == 1
+    sup = _error_lines(f.log("supervisor"))
+    assert len(sup) == 1 and "robot_2" in sup[0], sup
+    # the recorder closed the bag; the analysis reads it up to the last step and says so
+    assert f.wait("recorder", 30) == 0, f.log("recorder")[-2000:]
+    assert (bag / "metadata.yaml").is_file()
+    got = _tool("formation_analyze", bag, "--out", tmp_path / "analysis")
+    assert got.returncode == 0, got.stderr
+    cov = json.loads((tmp_path / "analysis" / "metrics.json").read_text())["coverage"]
+    assert cov["ended_early"] and cov["last_phase"] == "aborted", cov
+    assert 0.0 < cov["analysed_until"] < 30.0, cov
+    # the others stop on the aborted phase
+    for name in ("robot_1", "robot_3", "robot_4", "exosystem"):
+        assert f.wait(name, 30) == 1, name
+
+
+def test_watchdog_in_real_time_and_a_restarted_robot_rejoins(fleet, tmp_path):
+    from formation_control.bag.reader import read_run  # noqa: F401  (the bag is readable)
+    from formation_control.core.scenario import load_scenario
+    from formation_control.core.simulation import fleet_norms, simulate
+    from formation_control.tools.analyze import analyze
+
+    bag = tmp_path / "bag"
+    duration, rate = 14.0, 200.0
+    f = fleet(mode="realtime", duration=duration, rate=rate, bag=bag)
+    f.start_all()
+    t0 = _started(f)
+    time.sleep(max(0.0, t0 + 5.0 - time.time()))
+    f.procs["robot_2"].kill()
+    killed = time.time()
+    named = f.supervisor_line(r"watchdog: /robot_2/\w+ \(robot_2\)", 10)
+    assert named is not None, f.log("supervisor")[-3000:]
+    assert named[0] - killed < 2.0, (named, killed)
+    assert "the others go on" in named[1]
+    time.sleep(max(0.0, killed + 2.0 - time.time()))
+    f.start("robot_2")
+    assert f.supervisor_line(r"robot_2 rejoins at t = ", 30) is not None, f.log("supervisor")
+    assert f.wait("supervisor", 60) == 0, f.log("supervisor")[-3000:]
+    assert f.wait("recorder", 60) == 0
+    assert "rejoining at t = " in f.log("robot_2") and "from the checkpoint of step" in f.log(
+        "robot_2"
+    )
+
+    sc = load_scenario(SCENARIO)
+    res = analyze(bag, tmp_path / "analysis", sc)
+    e = fleet_norms(sc, res.q, res.nu, res.u, res.d)["formation_error"]
+    ref = simulate(sc, time="sampled", rate=rate, duration=duration)
+    e_ref = fleet_norms(sc, ref.q, ref.nu, ref.u, ref.d)["formation_error"]
+    # it went on from its checkpoint: no jump back to its initial pose (that gave
+    # |z~| = 2.25 in issue #13), and no step where the formation came apart
+    after = res.t > killed - t0
+    assert after.any() and e[after].max() < 0.1, e[after].max()
+    # and it is back at the floor of the undisturbed run before the mismatch
+    late = (res.t > duration - 1.0) & (res.t < duration - 0.1)
+    floor = e_ref[(ref.t > duration - 1.0) & (ref.t < duration - 0.1)].max()
+    assert late.any() and e[late].max() < 3 * floor, (e[late].max(), floor)
+    assert np.isfinite(e).all()
