@@ -1,7 +1,9 @@
 """Issue #12: generated scenarios (core/generator.py) and ``Gamma: auto`` (docs/derivation.md).
 
 The generator's output is valid in the scenario schema for every seed tried, the
-same seed gives the same document, and the YAML it writes loads back to it.
+same seed gives the same document, and the YAML it writes loads back to it; a
+draw whose loop without adaptation is unstable (it diverges in the mismatch
+phase, before the switch) is rejected.
 ``Gamma`` absent means ``auto``; the frozen gain is symmetric positive definite.
 On the regression seeds with one harmonic the continuous closed loop recovers as
 the issue asks (below 1 % of the 21.9 s error within 10 s of the switch, 10³
@@ -21,6 +23,8 @@ import yaml
 
 from formation_control.core.generator import (
     GRAPH_KINDS,
+    GROWTH_LIMIT,
+    frozen_loop_growth,
     generate_scenario,
     scenario_yaml,
 )
@@ -47,6 +51,41 @@ def test_generated_scenarios_are_valid_deterministic_and_round_trip():
         ks.add(len(sc.robots[0].frequencies))
     assert kinds == set(GRAPH_KINDS)
     assert ks == {1, 2, 3}
+
+
+# robot 2 of the fleet seed 27 drew before the check: its true inertia is 24 % below nominal
+_UNSTABLE_ROBOT_2 = {
+    "delta": -0.198,
+    "inertia_ratio": 0.0616,
+    "internal_model": {
+        "H": [[-56.286, 13.817], [-7.514, -133.082]],
+        "N": [[-1.306, 2.227], [-2.52, -0.546]],
+    },
+    "exosystem": {
+        "frequencies": [13.0],
+        "sigma": [-4.83],
+        "Psi": [[-0.349, -1.46], [0.49, 1.042]],
+        "w0": [0.0868, 1.1077],
+    },
+}
+
+
+def test_generator_rejects_a_fleet_whose_loop_without_adaptation_diverges():
+    """The check predicts what the simulation does: the rejected draw grows at ~10² s⁻¹
+    and the sampled loop with ξ̂ held blows up within 1 s of the mismatch; the fleet
+    seed 27 gives now is stable there (and recovers: test_auto_recovers_continuous)."""
+    doc = generate_scenario(27)
+    assert frozen_loop_growth(doc) <= GROWTH_LIMIT
+    bad = copy.deepcopy(doc)
+    bad["robots"][1].update(copy.deepcopy(_UNSTABLE_ROBOT_2))
+    assert frozen_loop_growth(bad) > 100.0
+    for d in (doc, bad):
+        d["schedule"] = {"mismatch_time": 0.5, "adaptation_time": 5.0, "duration": 1.5}
+    _, e_good, _, _ = _figures(parse_scenario(doc), "sampled")
+    assert np.all(np.isfinite(e_good)) and e_good.max() < 10.0
+    with np.errstate(all="ignore"):
+        _, e_bad, _, _ = _figures(parse_scenario(bad), "sampled")
+    assert not (np.all(np.isfinite(e_bad)) and e_bad.max() < 10.0)
 
 
 def test_gamma_absent_or_auto_and_bad_value():
@@ -116,7 +155,7 @@ def test_rate_is_capped_by_the_lowest_nominal_frequency():
     np.testing.assert_allclose(g2[np.ix_(a, a)], 2.0 * g1[np.ix_(a, a)], rtol=1e-12)
 
 
-@pytest.mark.parametrize("seed", [11, 25, 19, 23])  # k = 1, 1, 2, 3
+@pytest.mark.parametrize("seed", [11, 25, 27, 19, 23])  # k = 1, 1, 1, 2, 3
 def test_auto_recovers_continuous(seed):
     sc = parse_scenario(generate_scenario(seed))
     t, e, at, peak = _figures(sc, "continuous")

@@ -23,6 +23,21 @@
 * the paper's schedule (mismatch at 15 s, adaptation at 22 s, 40 s) and no Γ,
   i.e. ``Gamma: auto``.
 
+A drawn fleet is **rejected** (its robots' parameters are drawn again, the graph,
+bodies and formation kept) when its loop *without* adaptation is unstable under
+the mismatch: the controller (23) with ``ξ̂ = ξ̂(0) = 0`` held, linearized at the
+formation at rest with the true masses and inertias (:func:`frozen_loop_growth`),
+has an eigenvalue with real part above ``GROWTH_LIMIT``.  Theorem 1 covers the
+adaptive loop from the switch on and needs nothing of the kind, but the schedule
+does: it holds ``ξ̂`` for 7 s under the mismatch and switches adaptation on from
+the state reached, so a fleet that already diverges there (seed 27 before this
+check: +190 s⁻¹) never reaches the adaptive loop.  Before the mismatch
+``ξ = 0 = ξ̂``, the loop is (28) with ``ξ̃ = 0``, stable by (29)-(30), so only the
+mismatch phase is checked.  Every other fleet of seeds 0-29 has its slowest
+non-zero mode at -1.3 s⁻¹ or below, so the check removes the explosive case
+only; those seeds are unchanged (the redraw draws random numbers only when the
+check fails).
+
 The result is a plain YAML-ready ``dict`` (:func:`scenario_yaml` writes it);
 ``parse_scenario`` accepts it unchanged.  The same seed gives the same
 scenario on every platform (``numpy.random.default_rng``).
@@ -30,6 +45,7 @@ scenario on every platform (``numpy.random.default_rng``).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -38,9 +54,20 @@ import yaml
 
 from .exosystem import ExosystemError, check_assumptions, phi_matrix
 
-__all__ = ["generate_scenario", "scenario_yaml", "GRAPH_KINDS", "REGRESSION_SEEDS"]
+__all__ = [
+    "generate_scenario",
+    "scenario_yaml",
+    "frozen_loop_growth",
+    "GRAPH_KINDS",
+    "GROWTH_LIMIT",
+    "REGRESSION_SEEDS",
+]
 
 GRAPH_KINDS = ("tree", "ring", "chords", "complete")
+
+#: 1/s: largest real part allowed for the non-adaptive loop (≤ 0.7 % growth over the 7 s
+#: mismatch phase; the zero modes of heading and translation sit at 0)
+GROWTH_LIMIT = 1e-3
 
 #: seeds kept as regression cases (tests; bench/bench_adaptation.py --seed 0 --count 30 covers them)
 REGRESSION_SEEDS = (0, 3, 7, 12)
@@ -179,6 +206,14 @@ def generate_scenario(seed: int) -> dict[str, Any]:
         if lambda_z is not None:
             break
     offsets, headings = _initial_offsets(rng, B, fleet, lambda_z)
+    while True:  # redraw the robots until the loop without adaptation is stable
+        doc = _document(rng, seed, kind, B, z_star, r_star, k, fleet, lambda_z, offsets, headings)
+        if frozen_loop_growth(doc) <= GROWTH_LIMIT:
+            return doc
+
+
+def _document(rng, seed, kind, B, z_star, r_star, k, fleet, lambda_z, offsets, headings):
+    n = B.shape[0]
     robots = []
     for i, (mass, inertia, d_ac) in enumerate(fleet):
         delta = round(float(mass * rng.uniform(-0.25, 0.5)), 3)
@@ -235,6 +270,59 @@ def generate_scenario(seed: int) -> dict[str, Any]:
         "schedule": {"mismatch_time": 15.0, "adaptation_time": 22.0, "duration": 40.0},
         "simulation": {"log_rate": 100.0, "rtol": 1.0e-8, "atol": 1.0e-10},
     }
+
+
+def frozen_loop_growth(doc: dict[str, Any]) -> float:
+    """Largest real part (1/s) of the closed loop (2), (23) with ``ξ̂`` held at its
+    initial value and the true (mismatched) masses and inertias, linearized at the
+    formation at rest (``w = 0``, ``ν = 0``, ``η = ζ = 0``, headings of the initial poses).
+    The frequencies enter the loop only through the exosystem, i.e. as forcing, which
+    leaves the stability of this linear time-invariant loop alone.
+
+    The Jacobian is taken by central differences of the same functions the
+    simulation integrates (``Controller.output``, ``.derivative``,
+    ``model.plant_derivative``); the modes of heading and common translation are
+    zero, so a stable loop returns about 0 (round-off), an unstable one its growth rate.
+    """
+    from . import model
+    from .group import RobotGroup
+    from .scenario import parse_scenario
+
+    sc = parse_scenario(doc, str(doc.get("name", "generated")))
+    g = RobotGroup(sc, list(range(sc.n_robots)))
+    n, m = g.n, g.m
+    laplacian = sc.graph.laplacian_op()
+    offset = sc.graph.incidence_sum(sc.graph.z_star)
+    r_star = np.linalg.lstsq(sc.graph.incidence.T, sc.graph.z_star, rcond=None)[0]
+    q_init, _ = g.initial_plant()
+    phi = q_init[:, 2]
+    heading = np.column_stack((np.cos(phi), np.sin(phi)))
+    q0 = np.column_stack((r_star - g.d_ac[:, None] * heading, phi))
+    x0 = np.concatenate([q0.ravel(), np.zeros(2 * n + 2 * n * m)])
+    st0 = g.initial_controller()
+
+    def rhs(x):
+        q = x[: 3 * n].reshape(n, 3)
+        nu = x[3 * n : 5 * n].reshape(n, 2)
+        st = dataclasses.replace(
+            st0,
+            eta=x[5 * n : 5 * n + n * m].reshape(n, m),
+            zeta=x[5 * n + n * m :].reshape(n, m),
+        )
+        r = model.front_point(q, g.d_ac)
+        rd = model.front_velocity(q, nu, g.d_ac)
+        out = g.controller.output(st, nu, q[:, 2], laplacian @ r - offset, laplacian @ rd)
+        qd, nud = model.plant_derivative(q, nu, out.u, g.mass[True])
+        der = g.controller.derivative(st, out, False)
+        return np.concatenate([qd.ravel(), nud.ravel(), der.eta.ravel(), der.zeta.ravel()])
+
+    h = 1e-7
+    J = np.empty((x0.size, x0.size))
+    for col in range(x0.size):
+        dx = np.zeros_like(x0)
+        dx[col] = h
+        J[:, col] = (rhs(x0 + dx) - rhs(x0 - dx)) / (2.0 * h)
+    return float(np.linalg.eigvals(J).real.max())
 
 
 def scenario_yaml(doc: dict[str, Any]) -> str:
