@@ -69,3 +69,16 @@ def ros_env():
         clean_zombie_shm()
         fcntl.flock(lock, fcntl.LOCK_UN)
         lock.close()
+
+
+@pytest.fixture(scope="module")
+def rclpy_module(ros_env):
+    """rclpy initialized once for the module, in its own domain (:func:`ros_env`), with
+    the package's Fast DDS profile (as the executables load it)."""
+    rclpy = pytest.importorskip("rclpy")
+    from formation_control.nodes.common import use_fastdds_profile
+
+    use_fastdds_profile()
+    rclpy.init()
+    yield rclpy
+    rclpy.try_shutdown()

@@ -176,15 +176,9 @@ def _logs(nodes) -> dict[str, bytes]:
 
 
 @pytest.fixture(scope="module")
-def rclpy_ctx(ros_env):
-    import rclpy
-
-    from formation_control.nodes.common import use_fastdds_profile
-
-    use_fastdds_profile()
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
+def rclpy_ctx(ros_env, rclpy_module):
+    """conftest.rclpy_module: one context for the module's in-process nodes."""
+    return rclpy_module
 
 
 def test_absurd_rogue_is_dropped_and_the_run_unchanged(rclpy_ctx):

@@ -18,15 +18,9 @@ SCENARIO = Path(__file__).resolve().parents[1] / "config" / "paper_scenario.yaml
 
 
 @pytest.fixture(scope="module")
-def rclpy_ctx(ros_env):
-    import rclpy
-
-    from formation_control.nodes.common import use_fastdds_profile
-
-    use_fastdds_profile()
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
+def rclpy_ctx(ros_env, rclpy_module):
+    """conftest.rclpy_module: one context for the module's in-process nodes."""
+    return rclpy_module
 
 
 def test_the_recorder_flags_a_foreign_publisher_in_the_bag(rclpy_ctx, tmp_path):
