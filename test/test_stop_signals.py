@@ -1,4 +1,4 @@
-"""nodes/common.py StopSignals: a stop while the nodes are built ends the process at once,
+"""nodes/lifecycle.py StopSignals: a stop while the nodes are built ends the process at once,
 cleanly (exit 0, no traceback), and deletes its DDS participant (no /dev/shm files left).
 
 The stop is sent from inside the build, at a chosen place, by the process itself
@@ -19,7 +19,7 @@ from formation_control.tools.fastdds_shm import SHM_DIR, zombie_locks
 
 _PROGRAM = """
 import os, signal, sys, time
-from formation_control.nodes.common import run_nodes
+from formation_control.nodes.lifecycle import run_nodes
 
 where = sys.argv[1]
 
@@ -77,7 +77,7 @@ def test_a_stop_while_building_ends_cleanly_and_deletes_the_participant(ros_env,
 _STALLING = """
 import ctypes, sys
 from rclpy.task import Future
-from formation_control.nodes.common import run_nodes
+from formation_control.nodes.lifecycle import run_nodes
 
 def build():
     import rclpy
@@ -97,7 +97,7 @@ sys.exit(run_nodes("stall_probe", build))
 def test_a_release_stalled_in_a_c_call_still_ends_the_process(ros_env):
     """release_ros: a teardown that a C call holds up (GIL and all) ends after
     STALL_EXIT s with the run's status and one line, not when the call returns."""
-    from formation_control.nodes.common import STALL_EXIT
+    from formation_control.nodes.lifecycle import STALL_EXIT
 
     proc = subprocess.Popen(
         [sys.executable, "-c", _STALLING],
@@ -125,7 +125,7 @@ def test_a_release_stalled_in_a_c_call_still_ends_the_process(ros_env):
 _GOING_ON = """
 import sys, time
 from rclpy.task import Future
-from formation_control.nodes.common import RELEASE_TIMEOUT, STALL_EXIT, run_nodes
+from formation_control.nodes.lifecycle import RELEASE_TIMEOUT, STALL_EXIT, run_nodes
 
 def build():
     import rclpy

@@ -8,7 +8,7 @@ running in C turns it into an ``ImportError`` traceback (numpy's
 ``PyCapsule_Import could not import module "datetime"``).  Once the process
 creates its DDS participant, its own handler takes over and the process
 stops where it is safe to, deleting the participant
-(``nodes.common.StopSignals``).  Further SIGINTs are ignored: a terminal's
+(``nodes.lifecycle.StopSignals``).  Further SIGINTs are ignored: a terminal's
 Ctrl-C reaches the whole process group, and ``ros2 launch`` forwards its own
 SIGINT on top, so a node often gets two.  A Python-level handler cannot take
 the second one during interpreter finalization (Python then resets its handlers
@@ -66,7 +66,7 @@ def exit_now(status: int) -> NoReturn:
     interpreter's teardown: freeing every module of rclpy, numpy and scipy one
     object at a time is CPU work, and the nodes of a run all stop together, so
     on a small machine it would hold up the stop itself.  The caller has closed
-    its files and destroyed its ROS context (``nodes.common.release_ros``).
+    its files and destroyed its ROS context (``nodes.lifecycle.release_ros``).
     """
     ignore_all()
     _flush_std()

@@ -1,4 +1,4 @@
-"""Base class of the formation nodes: parameters, schedule/phase, start, status, drops,
+"""Base class of the formation nodes: schedule/phase, start, status, drops,
 foreign publishers (:class:`~.guard.PublisherGuard`).
 
 A node's life (``contract/fleet.py``): it reports ``waiting`` on
@@ -11,6 +11,9 @@ supervisor's schedule comes again with its ``start_time`` set.  A node whose
 first schedule is one already started joins a running run: in real time from
 the robot's checkpoint (:meth:`FormationNode.rejoin`), in lockstep never
 (refused).
+
+One cohesive thing, that life every formation node shares, hence one module;
+the parameters it declares are :mod:`.params`.
 """
 
 from __future__ import annotations
@@ -19,7 +22,6 @@ import time
 import uuid
 from collections.abc import Callable
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -52,109 +54,13 @@ from formation_control.core.scenario import (
     scenario_digest,
 )
 
-from .common import ConfigError, check_mode, load_checked_scenario, qos_profile, resolve_rate
+from .common import check_mode, load_checked_scenario, qos_profile, resolve_rate
 from .guard import PublisherGuard
+from .params import declare
 
 #: this process's instance in the fleet's status reports (a restart is a new one)
 INSTANCE = uuid.uuid4().hex[:12]
 WAIT_LOG_PERIOD = 3.0  # s between "waiting for ..." lines before the start
-
-PARAMS = {
-    "scenario": (
-        "",
-        "path to the scenario YAML; empty (robots, exosystem): the supervisor's, from its schedule",
-    ),
-    "mode": ("lockstep", "lockstep (bit-exact with simulate_sampled) or realtime (timers, ZOH)"),
-    "rate": (0.0, "control/plant rate in Hz; 0 = the scenario's controller.rate"),
-    "expect_recorder": (False, "wait for formation_recorder's subscriptions at the start barrier"),
-    "expect_visualizer": (
-        False,
-        "count formation_visualizer's odom subscriptions at the start barrier (it reads every "
-        "robot's odom; without this a neighbour's plant could be taken for matched)",
-    ),
-    "intra_process": (
-        True,
-        "deliver a robot's own odom, owned edges and control between its plant and controller "
-        "in-process (the same serialized messages, still published for everyone else)",
-    ),
-}
-
-
-_TYPE_NAMES = {bool: "a bool", int: "an integer", float: "a double", str: "a string"}
-
-
-def _type_error(name: str, default: object, rclpy_text: str) -> str:
-    given = rclpy_text.split(" to '", 1)[-1].split("' of type", 1)[0]
-    want = _TYPE_NAMES.get(type(default), f"a {type(default).__name__}")
-    hint = ""
-    if isinstance(default, float):
-        try:
-            hint = f" (write {float(given)!r})"
-        except ValueError:
-            pass
-    return f"parameter {name!r} must be {want}{hint}, not {given!r}"
-
-
-def declare(node: Node, extra: dict | None = None, common: bool = True) -> dict:
-    """Declare the common (and ``extra``) parameters, read-only, with descriptions.
-
-    Read-only: every value is used once, at construction, so a change at run time
-    would be silently ignored; ``ros2 param set`` is refused instead.  A value of
-    the wrong type (``-p rate:=1000`` for a double) is a :class:`ConfigError`.
-    Returns the values.
-    """
-    from rclpy.exceptions import InvalidParameterTypeException
-
-    values = {}
-    for name, (default, desc) in {**(PARAMS if common else {}), **(extra or {})}.items():
-        if not node.has_parameter(name):
-            try:
-                node.declare_parameter(
-                    name, default, ParameterDescriptor(description=desc, read_only=True)
-                )
-            except InvalidParameterTypeException as exc:
-                raise ConfigError(_type_error(name, default, str(exc))) from None
-        values[name] = node.get_parameter(name).value
-    return values
-
-
-def scenario_or_schedule(prog: str) -> Scenario | None:
-    """``None`` if the process's ``scenario`` parameter names a file (the nodes load it),
-    else the scenario of the supervisor's schedule, waited for (one file on one host).
-
-    rclpy must be initialized.  A short-lived node without parameter services reads
-    the parameter the way the nodes will and listens to ``/formation/schedule``.
-    """
-    import rclpy
-
-    probe = Node("_formation_scenario", start_parameter_services=False)
-    got: list[Schedule] = []
-
-    def on_schedule(msg: String) -> None:
-        sch = Schedule.from_json(msg.data)
-        if sch is not None and sch.scenario_yaml and not got:
-            got.append(sch)
-
-    try:
-        if declare(probe, {"scenario": PARAMS["scenario"]}, common=False)["scenario"]:
-            return None
-        probe.create_subscription(String, TOPIC_SCHEDULE, on_schedule, qos_profile(QOS_LATCHED))
-        probe.get_logger().info(
-            f"{prog}: no scenario file; waiting for the supervisor's schedule on {TOPIC_SCHEDULE}"
-        )
-        try:
-            while rclpy.ok() and not got:
-                rclpy.spin_once(probe, timeout_sec=0.1)
-        except KeyboardInterrupt:
-            pass
-    finally:
-        probe.destroy_node()
-    if not got:
-        raise ConfigError("stopped before the supervisor's schedule (and so the scenario) arrived")
-    try:
-        return parse_scenario_text(got[0].scenario_yaml, "the supervisor's schedule")
-    except ScenarioError as exc:
-        raise ConfigError(str(exc)) from None
 
 
 def fleet_mismatch(sc: Scenario, sch: Schedule) -> str | None:
@@ -506,4 +412,4 @@ class FormationNode(Node):
         self.get_logger().info(f"shutdown: dropped={self.dropped} foreign={self.guard.foreign}")
 
 
-__all__ = ["FormationNode", "declare", "ConfigError", "fleet_mismatch", "scenario_or_schedule"]
+__all__ = ["FormationNode", "fleet_mismatch"]

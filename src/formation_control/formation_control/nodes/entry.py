@@ -2,11 +2,11 @@
 
 Importing a node module (rclpy, numpy, scipy) takes about a second; a SIGINT or
 SIGTERM in that time must still end the process with status 0 and no
-traceback.  Until :func:`~formation_control.nodes.common.run_nodes` takes the
+traceback.  Until :func:`~formation_control.nodes.lifecycle.run_nodes` takes the
 signals over, a stop signal ends the process at once with status 0
 (:func:`formation_control.contract.signals.install_early`: it has created
 nothing yet); from then on it stops the building of the nodes or their
-spinning, and they and the ROS context are destroyed (``common.StopSignals``).
+spinning, and they and the ROS context are destroyed (``lifecycle.StopSignals``).
 Once ``main`` has released its nodes, files and ROS context the process ends
 without the interpreter's teardown
 (:func:`~formation_control.contract.signals.exit_now`).

@@ -36,8 +36,10 @@ from formation_control.core.group import RobotGroup
 from formation_control.core.scenario import Scenario
 
 from . import conversions as cv
-from .base import PARAMS, FormationNode, scenario_or_schedule
-from .common import ConfigError, print_help, qos_profile, run_node, wants_help
+from .base import FormationNode
+from .common import ConfigError, print_help, qos_profile, wants_help
+from .lifecycle import run_node
+from .params import PARAMS, scenario_or_schedule
 
 __all__ = ["ExosystemNode", "main"]
 

@@ -80,18 +80,18 @@ from formation_control.contract.signals import STOP_SIGNALS, ignore_all, ignore_
 from formation_control.contract.topics import TOPIC_CLOCK, TOPIC_PHASE, TOPIC_SCHEDULE, topic_odom
 from formation_control.core.scenario import load_scenario
 
-from .base import ConfigError, declare
 from .common import (
-    StopDuringBuild,
+    ConfigError,
     make_executor,
     print_help,
-    release_ros,
     settle_heap,
     use_fastdds_profile,
     wants_help,
 )
 from .conversions import odom_from_cdr
 from .guard import PublisherGuard
+from .lifecycle import StopDuringBuild, release_ros
+from .params import declare
 from .recorder_inputs import adapted_qos, d_ac_of, msg_class, rclpy_qos
 
 __all__ = ["RecorderNode", "main"]
@@ -116,7 +116,7 @@ class RecorderNode(Node):
 
     def __init__(self, stop_requested: Callable[[], bool] = lambda: False, **kwargs) -> None:
         """``stop_requested()`` true (a stop signal while the node is built) ends the
-        build early: :class:`~.common.StopDuringBuild` before the bag exists (nothing to
+        build early: :class:`~.lifecycle.StopDuringBuild` before the bag exists (nothing to
         record), else no more topics."""
         super().__init__("formation_recorder", **kwargs)
         try:

@@ -55,9 +55,10 @@ import sys
 
 from rclpy.node import Node
 
-from .base import PARAMS, declare, scenario_or_schedule
-from .common import ConfigError, print_help, run_nodes, wants_help
+from .common import ConfigError, print_help, wants_help
 from .controller import ControllerNode
+from .lifecycle import run_nodes
+from .params import PARAMS, declare, scenario_or_schedule
 from .plant import PlantNode
 from .robot_base import ROBOT_PARAMS, IntraProcess, RobotNode
 

@@ -72,8 +72,10 @@ from formation_control.contract.topics import (
 from formation_control.core.scenario import Scenario
 
 from . import conversions as cv
-from .base import PARAMS, FormationNode
-from .common import ConfigError, print_help, qos_profile, run_bound_param, run_node, wants_help
+from .base import FormationNode
+from .common import ConfigError, print_help, qos_profile, run_bound_param, wants_help
+from .lifecycle import run_node
+from .params import PARAMS
 
 __all__ = ["SupervisorNode", "main"]
 

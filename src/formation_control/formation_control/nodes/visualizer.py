@@ -39,8 +39,10 @@ from formation_control.core.scenario import Scenario
 from formation_control.core.scene import Scene, scene
 
 from . import conversions as cv
-from .base import PARAMS, FormationNode
-from .common import print_help, qos_profile, run_node, wants_help
+from .base import FormationNode
+from .common import print_help, qos_profile, wants_help
+from .lifecycle import run_node
+from .params import PARAMS
 
 __all__ = ["VisualizerNode", "main", "scene_markers"]
 
