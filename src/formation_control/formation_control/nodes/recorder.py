@@ -45,7 +45,7 @@ analysis reports the bag's early end.
 
 One cohesive thing, the recording node (subscriptions, log time, ``/tf``,
 stopping) and its ``main``, hence one module; what it derives before it
-subscribes (``d_ac``, message classes, QoS) is :mod:`.recorder_inputs`.
+subscribes (the scenario, message classes, QoS) is :mod:`.recorder_inputs`.
 """
 
 from __future__ import annotations
@@ -78,7 +78,6 @@ from formation_control.bag.writer import (
 from formation_control.contract.schedule import Schedule
 from formation_control.contract.signals import STOP_SIGNALS, ignore_all, ignore_repeats
 from formation_control.contract.topics import TOPIC_CLOCK, TOPIC_PHASE, TOPIC_SCHEDULE, topic_odom
-from formation_control.core.scenario import load_scenario
 
 from .common import (
     ConfigError,
@@ -92,7 +91,7 @@ from .conversions import odom_from_cdr
 from .guard import PublisherGuard
 from .lifecycle import StopDuringBuild, release_ros
 from .params import declare
-from .recorder_inputs import adapted_qos, d_ac_of, msg_class, rclpy_qos
+from .recorder_inputs import adapted_qos, msg_class, rclpy_qos, recorded_scenario
 
 __all__ = ["RecorderNode", "main"]
 
@@ -180,16 +179,16 @@ class RecorderNode(Node):
         self.tf: TfFromOdometry | None = None
         self._odom_robot: dict[str, str] = {}  # odom topic -> robot, for /tf
         self._tf_early: list[tuple[str, bytes, int]] = []  # odometry before the schedule
-        if scenario:
-            d_ac = d_ac_of(scenario)
-            self.tf = TfFromOdometry(self.bag, d_ac)
-            self._odom_robot = {topic_odom(name): name for name in d_ac}
         # foreign publishers on the recorded topics: named in the log and in the bag's
         # custom_data (the analysis reports them; their messages cannot be told apart)
         self.foreign: list[dict] = []
         self.guard: PublisherGuard | None = None
         if scenario:
-            self.guard = PublisherGuard(self, load_scenario(scenario), on_found=self._flag)
+            sc = recorded_scenario(scenario)
+            d_ac = {r.name: float(r.d_ac) for r in sc.robots}
+            self.tf = TfFromOdometry(self.bag, d_ac)
+            self._odom_robot = {topic_odom(name): name for name in d_ac}
+            self.guard = PublisherGuard(self, sc, on_found=self._flag)
             self.guard.watch(topics)
         self.discover = not topics
         for topic in topics:

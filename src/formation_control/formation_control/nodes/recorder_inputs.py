@@ -1,7 +1,7 @@
-"""What the recorder derives before it subscribes: the robots' ``d_ac`` (for
-``/tf``, eq. (4)) from the scenario, a topic's message class from its type name,
-its rclpy QoS from the bag's (rosbags) QoS, and the bag QoS of a discovered
-topic from its publishers' (rosbag2's adaptive QoS).
+"""What the recorder derives before it subscribes: the scenario it records (the
+robots' ``d_ac`` for ``/tf``, eq. (4), and the topics' owners), a topic's message
+class from its type name, its rclpy QoS from the bag's (rosbags) QoS, and the bag
+QoS of a discovered topic from its publishers' (rosbag2's adaptive QoS).
 """
 
 from __future__ import annotations
@@ -15,19 +15,20 @@ from rosbags.interfaces import Qos
 
 from formation_control.bag.topics import make_qos
 from formation_control.bag.writer import RecorderError
+from formation_control.core.scenario import Scenario
 
-__all__ = ["adapted_qos", "d_ac_of", "msg_class", "rclpy_qos"]
+__all__ = ["adapted_qos", "msg_class", "rclpy_qos", "recorded_scenario"]
 
 
-def d_ac_of(path: str) -> dict[str, float]:
-    """``{robot name: d_ac}`` of a scenario (the front point's offset, eq. (4))."""
+def recorded_scenario(path: str) -> Scenario:
+    """The scenario the recorder records (for ``/tf``: the robots' ``d_ac``, eq. (4);
+    for the guard: who publishes what); a bad file is a :class:`RecorderError`."""
     from formation_control.core.scenario import ScenarioError, load_scenario
 
     try:
-        sc = load_scenario(path)
+        return load_scenario(path)
     except (ScenarioError, OSError) as exc:
         raise RecorderError(f"scenario {path}: {exc}") from None
-    return {r.name: float(r.d_ac) for r in sc.robots}
 
 
 def msg_class(msgtype: str) -> type:
