@@ -96,10 +96,10 @@ class _Sigevent(ctypes.Structure):
 
 _SIGEV_THREAD = 2
 _IOLBF = 1
-_armed: list = []  # what the C timers point at must outlive them
+_armed: dict[int, list] = {}  # what armed C timers point at: it must outlive them
 
 
-def _c_timer(libc, after: float, function, value) -> ctypes.c_void_p:
+def _c_timer(libc, keep: list, after: float, function, value) -> ctypes.c_void_p:
     event = _Sigevent()
     event.sigev_notify = _SIGEV_THREAD
     event.sigev_value = value
@@ -113,7 +113,7 @@ def _c_timer(libc, after: float, function, value) -> ctypes.c_void_p:
     if libc.timer_settime(timer, 0, ctypes.byref(when), None) != 0:
         libc.timer_delete(timer)
         raise OSError(ctypes.get_errno(), "timer_settime")
-    _armed.append((event, timer, value))
+    keep.append((event, value))
     return timer
 
 
@@ -134,20 +134,24 @@ def leave_if_stalled(after: float, status: int, message: str) -> Callable[[], No
     """
     _flush_std()  # what Python buffered: _exit does not flush
     timers: list[ctypes.c_void_p] = []
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        line = ctypes.create_string_buffer(message.encode(errors="replace"))
-        _armed.append(line)
-        libc.setvbuf(ctypes.c_void_p.in_dll(libc, "stdout"), None, _IOLBF, 0)
-        timers.append(_c_timer(libc, after, libc.puts, ctypes.cast(line, ctypes.c_void_p)))
-        timers.append(_c_timer(libc, after + 0.02, libc._exit, status))
-    except (OSError, AttributeError, ValueError):
-        pass
+    line = ctypes.create_string_buffer(message.encode(errors="replace"))
+    keep: list = [line]
+    _armed[id(keep)] = keep
+    libc = None
 
     def disarm() -> None:
         while timers:
             libc.timer_delete(timers.pop())
+        _armed.pop(id(keep), None)
 
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.setvbuf(ctypes.c_void_p.in_dll(libc, "stdout"), None, _IOLBF, 0)
+        text = ctypes.cast(line, ctypes.c_void_p)
+        timers.append(_c_timer(libc, keep, after, libc.puts, text))
+        timers.append(_c_timer(libc, keep, after + 0.02, libc._exit, status))
+    except (OSError, AttributeError, ValueError):
+        disarm()  # not both: neither (a line without the exit would be wrong)
     return disarm
 
 
