@@ -153,6 +153,7 @@ def awaited(processes: Iterable) -> set[str]:
     """The processes whose exit (status 0) ends the run on this host: the required
     ones among ``processes`` (anything with ``name`` and ``required``, e.g.
     :class:`Process`) or, when none of them is required, all of them."""
+    processes = list(processes)
     required = {p.name for p in processes if p.required}
     return required or {p.name for p in processes}
 

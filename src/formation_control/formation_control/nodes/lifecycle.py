@@ -11,6 +11,7 @@ participant, watched against Fast DDS stalls (:data:`STALL_EXIT`) and hangs
 
 from __future__ import annotations
 
+import faulthandler
 import gc
 import sys
 
@@ -137,8 +138,6 @@ def watch_teardown() -> None:
     (``faulthandler``'s own thread: it works while a C call holds the GIL), instead
     of waiting for the launch system's SIGKILL.  A hung teardown (seen rarely, in
     rclpy, after the nodes had logged their last line) then says where it hung."""
-    import faulthandler
-
     faulthandler.dump_traceback_later(RELEASE_TIMEOUT, exit=True)
 
 
@@ -194,8 +193,6 @@ def release_ros(executor=None, nodes=(), status: int = 0, prog: str = "") -> Non
     finally:
         # the release is over: a caller that goes on (not exit_now) is not ended later
         disarm()
-        import faulthandler
-
         faulthandler.cancel_dump_traceback_later()
 
 

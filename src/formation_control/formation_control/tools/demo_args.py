@@ -12,6 +12,8 @@ import os
 import time
 from pathlib import Path
 
+from formation_control.contract.processes import DISCOVERY, run_processes, select_processes
+
 from .sim import positive_float
 
 __all__ = ["DemoError", "MAX_DOMAIN_ID", "default_scenario", "parse_args", "validate"]
@@ -89,7 +91,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument(
         "--discovery",
         default=None,
-        choices=("localhost", "subnet"),
+        choices=tuple(DISCOVERY),
         help="DDS discovery: this machine only, or the local network (other hosts); "
         "default: ROS_AUTOMATIC_DISCOVERY_RANGE, else localhost",
     )
@@ -152,8 +154,6 @@ def validate(args: argparse.Namespace):
     problem = output_dir_problem(args.out)
     if problem is not None:
         raise DemoError(f"argument --out: {problem}", 2)
-    from formation_control.contract.processes import run_processes, select_processes
-
     try:
         every = run_processes(path, [r.name for r in scenario.robots], bag=args.out / "bag")
         args.only = [p.name for p in select_processes(every, args.only)] if args.only else None
