@@ -298,7 +298,9 @@ def test_a_run_split_between_the_demo_and_a_launch_equals_the_reference(tmp_path
     for log in (demo_log, launch_log):
         assert not BAD.search(log), log[-3000:]
     assert "[demo] started robot" not in demo_log
-    assert "robot_1" in launch_log and "supervisor" not in launch_log.split("scenario")[0]
+    # each side started only its share (launch names its processes "[<name>-<n>]")
+    assert all(f"[robot_{i}-" in launch_log for i in range(1, 5)), launch_log[-3000:]
+    assert not any(f"[{n}-" in launch_log for n in ("supervisor", "exosystem", "recorder"))
     ref = tmp_path / "ref"
     sim = subprocess.run(
         ["formation_sim", "--scenario", str(SCENARIO), "--out", str(ref), "--time", "sampled"]
