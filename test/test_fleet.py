@@ -174,6 +174,32 @@ def test_fleet_records_round_trip():
 
 
 # ------------------------------------------------------------------ one config
+def test_the_watchdog_names_the_longest_silent_node_first_while_it_hears_the_others():
+    from formation_control.contract.fleet import HEARD, overdue
+
+    proc = {"/robot_1/plant": "robot_1", "/robot_2/plant": "robot_2", "/robot_3/plant": "robot_3"}
+    seen = {"/robot_3/plant": 8.9, "/robot_2/plant": 8.4, "/robot_1/plant": 9.9}
+    assert overdue(seen, 10.0, 1.0, (), proc) == ["/robot_2/plant", "/robot_3/plant"]
+    assert overdue(seen, 10.0, 1.0, {"/robot_2/plant"}, proc) == ["/robot_3/plant"]
+    assert overdue(seen, 9.5, 1.5, (), proc) == []
+    assert overdue(seen, 9.9, 1.5, (), proc) == ["/robot_2/plant"]  # exactly the timeout counts
+    # nobody heard lately: the watcher's reception stands still, nobody is named yet ...
+    quiet = 9.9 + HEARD + 0.01
+    assert overdue(seen, quiet, 1.0, (), proc) == []
+    # ... until nobody has been heard for twice the timeout
+    everyone = ["/robot_2/plant", "/robot_3/plant", "/robot_1/plant"]
+    assert overdue(seen, 9.9 + 2.0, 1.0, (), proc) == everyone
+    # the nodes of one process do not vouch for each other: robot_2's controller is heard,
+    # so robot_1 is silent, but robot_2's plant is not while only robot_1 could vouch
+    both = {"/robot_2/plant": 8.0, "/robot_2/controller": 9.9, "/robot_1/plant": 8.2}
+    two = {
+        "/robot_2/plant": "robot_2",
+        "/robot_2/controller": "robot_2",
+        "/robot_1/plant": "robot_1",
+    }
+    assert overdue(both, 10.0, 1.5, (), two) == ["/robot_1/plant"]
+
+
 def test_robot_with_another_K_Z_is_refused_with_one_line(fleet, tmp_path):
     text = SCENARIO.read_text()
     other = tmp_path / "k40.yaml"

@@ -26,6 +26,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Collection
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -44,12 +45,15 @@ __all__ = [
     "Checkpoint",
     "Rejoin",
     "fleet_nodes",
+    "overdue",
     "EXOSYSTEM_PROCESS",
 ]
 
 STATES = ("waiting", "ready", "running", "refused")
 HEARTBEAT_PERIOD = 0.25  # s between two status reports of a node
 WATCHDOG_TIMEOUT = 1.5  # s of silence after which the supervisor names a node
+WATCHDOG_PERIOD = 0.1  # s between two looks of the supervisor's watchdog
+HEARD = 2 * HEARTBEAT_PERIOD  # s: the watchdog hears a node that reported this recently
 CLOCK_OFFSET_WARN = 0.5  # s: a node warns when its clock and the supervisor's differ more
 #: the detail of a ``waiting`` status that asks the supervisor for the rejoin hand-over
 REJOIN_DETAIL = "rejoin: the robot's checkpoint"
@@ -117,4 +121,34 @@ def fleet_nodes(sc: Scenario) -> dict[str, str]:
     for r in sc.robots:
         out[node_path(NODE_PLANT, f"/{r.name}")] = r.name
         out[node_path(NODE_CONTROLLER, f"/{r.name}")] = r.name
+    return out
+
+
+def overdue(
+    last_seen: dict[str, float],
+    now: float,
+    timeout: float,
+    named: Collection[str] = (),
+    process_of: dict[str, str] | None = None,
+) -> list[str]:
+    """Nodes to name as silent: their last status arrived ``timeout`` s or more before
+    ``now``, they are not in ``named`` yet, and the watcher still hears the others.
+
+    ``last_seen`` maps a node to the arrival time of its last status.  A node is only
+    silent while a node of another process (``process_of``; each node its own process
+    when ``None``) has reported within :data:`HEARD` s: when nobody is heard, it is the
+    watcher's own reception that stands still (seen for 1-2 s inside Fast DDS right
+    after a peer was killed), and the statuses queued meanwhile come first.  Only when
+    nobody has been heard for ``2 * timeout`` s (the others' host gone) are the silent
+    named anyway.
+    The longest silent comes first (a killed robot before a neighbour held up by its
+    loss)."""
+    proc = process_of or {n: n for n in last_seen}
+    late = [(t, n) for n, t in last_seen.items() if n not in named and now - t >= timeout]
+    out = []
+    for _, n in sorted(late):
+        others = [u for m, u in last_seen.items() if proc.get(m, m) != proc.get(n, n)]
+        heard = max(others, default=-float("inf"))
+        if now - heard < HEARD or now - heard >= 2 * timeout:
+            out.append(n)
     return out

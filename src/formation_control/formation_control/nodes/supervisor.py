@@ -23,7 +23,10 @@
    or 1 s after the sim time passed the duration), lingers ``linger`` s so the
    latched phase reaches everyone, and exits.
 5. Watchdog: a node whose status has not arrived for ``watchdog_timeout`` s
-   is named (its process, its last step).  Lockstep: the run cannot go on —
+   is named (its process, its last step), the longest silent first, and only
+   while other processes are heard: a look that comes late, or while nobody
+   is heard, waits for the statuses queued meanwhile (``contract.fleet.overdue``).
+   Lockstep: the run cannot go on —
    phase ``aborted`` (the recorder closes the bag, the nodes exit), one error
    line, exit 1.  Real time: a warning, the others go on; a restarted robot
    process gets the robot's last checkpoint (``/robot_i/checkpoint``, held
@@ -46,10 +49,12 @@ from std_msgs.msg import Float64MultiArray, String
 
 from formation_control.contract.fleet import (
     REJOIN_DETAIL,
+    WATCHDOG_PERIOD,
     WATCHDOG_TIMEOUT,
     Rejoin,
     Status,
     fleet_nodes,
+    overdue,
 )
 from formation_control.contract.schedule import Schedule
 from formation_control.contract.timing import step_index
@@ -158,7 +163,8 @@ class SupervisorNode(FormationNode):
         self.h = 1.0 / self.own_schedule.rate
         self.pub_schedule.publish(String(data=self.own_schedule.to_json()))
         self._graph_timer = self.create_timer(0.05, self._check_fleet, clock=self._steady)
-        self.create_timer(0.1, self._watchdog, clock=self._steady)
+        self._watched = time.monotonic()  # the watchdog's last look
+        self.create_timer(WATCHDOG_PERIOD, self._watchdog, clock=self._steady)
         self._rt_timer = None
 
     def waiting_for(self) -> list[str]:
@@ -260,10 +266,13 @@ class SupervisorNode(FormationNode):
     def _watchdog(self) -> None:
         if self.failure is not None or "finished" in self.announced:
             return
-        now = time.monotonic()
-        for node, (st, t) in self.status.items():
-            if node in self.silent or now - t < self.watchdog_timeout:
-                continue
+        now, before = time.monotonic(), self._watched
+        self._watched = now
+        if now - before > 3 * WATCHDOG_PERIOD:
+            return  # this process was held up: the statuses queued meanwhile come first
+        last_seen = {node: t for node, (_, t) in self.status.items()}
+        for node in overdue(last_seen, now, self.watchdog_timeout, self.silent, self.fleet):
+            st, t = self.status[node]
             self.silent[node] = now
             process = self.fleet[node]
             what = f"{node} ({process}) has not reported for {now - t:.1f} s (last at step {st.k})"
