@@ -95,6 +95,7 @@ def write_sim_bag(
     restart: dict | None = None,
     finished: bool | None = None,
     close: bool = True,
+    estimates_until: dict | None = None,
 ):
     """Write the logged samples of ``res`` as a lockstep bag; returns the BagRecorder.
 
@@ -103,7 +104,9 @@ def write_sim_bag(
     robot publishes nothing after ``t``; ``restart``: ``{robot: t}`` after ``t``
     that robot publishes again from its first sample (stamps from 0) for the rest
     of the run; ``finished``: announce the ``finished`` phase (default: when the
-    run is not cut by ``until``); ``close=False`` leaves the bag open.
+    run is not cut by ``until``); ``close=False`` leaves the bag open;
+    ``estimates_until``: ``{robot: t}`` that robot's estimates stop after ``t`` (the rest
+    of its messages go on).
     """
     from rosbags.typesys import Stores, get_typestore
 
@@ -137,7 +140,7 @@ def write_sim_bag(
     }
     bag.write("/formation/schedule", 0, string(ts, json.dumps(sched)))
     bag.write("/formation/phase", 0, string(ts, "nominal"))
-    stop, restart = stop or {}, restart or {}
+    stop, restart, est_until = stop or {}, restart or {}, estimates_until or {}
     n = res.t.size
     for j in range(n):
         t = float(res.t[j])
@@ -155,7 +158,8 @@ def write_sim_bag(
             bag.write(f"/{name}/odom", ns, odom(ts, tt, q[0], q[1], q[2], nu[0], nu[1]))
             bag.write(f"/{name}/control", ns + 1, wrench(ts, tt, u[0], u[1]))
             bag.write(f"/{name}/disturbance", ns + 2, wrench(ts, tt, d[0], d[1]))
-            bag.write(f"/{name}/estimates", ns + 3, f64(ts, res.xi_hat[i][jj]))
+            if not (name in est_until and t > est_until[name] + 1e-9):
+                bag.write(f"/{name}/estimates", ns + 3, f64(ts, res.xi_hat[i][jj]))
         for l in range(sc.graph.n_edges):
             bag.write(f"/formation/edge_{l + 1}", ns + 4, odom(ts, t, 0.0, 0.0, 0.0, 0.0, 0.0))
         for name, t_ph in (

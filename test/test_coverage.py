@@ -67,6 +67,16 @@ def test_aborted_run(sim, reference, tmp_path, capsys):
     np.testing.assert_array_equal(ts, _ref(reference)[1][: len(ts)])
 
 
+def test_aborted_run_without_a_robots_last_estimates(sim, reference, tmp_path, capsys):
+    # a robot killed between its control and its estimates of the last logged step
+    sc, res = sim
+    m, ts, out = _analyze(tmp_path, capsys, sc, res, until=1.17, estimates_until={"robot_2": 1.16})
+    cov = m["coverage"]
+    assert cov["ended_early"] and cov["analysed_until"] == pytest.approx(1.16)
+    assert len(ts) == 117
+    np.testing.assert_array_equal(ts, _ref(reference)[1][: len(ts)])
+
+
 def test_robot_stream_stops_early(sim, reference, tmp_path, capsys):
     sc, res = sim
     m, ts, out = _analyze(tmp_path, capsys, sc, res, stop={"robot_3": 1.5})

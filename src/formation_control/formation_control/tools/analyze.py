@@ -101,6 +101,9 @@ def result_from_run(run: dict, scenario: Scenario) -> Result:
         for key in ("t_odom", "t_u", "t_d")
     )
     n_log = int(np.floor(t_end * scenario.log_rate + 1e-9))
+    # ... and the last logged step whose estimates every controller published (a robot
+    # killed between its control and its estimates of a logged step)
+    n_log = min([n_log, *(max(len(robots[n]["xi_hat"]) - 1, 0) for n in names)])
     steps = np.arange(n_log + 1) * every
     t = steps / rate
 
