@@ -316,3 +316,41 @@ def test_watchdog_in_real_time_and_a_restarted_robot_rejoins(fleet, tmp_path):
     floor = e_ref[(ref.t > duration - 1.0) & (ref.t < duration - 0.1)].max()
     assert late.any() and e[late].max() < 3 * floor, (e[late].max(), floor)
     assert np.isfinite(e).all()
+
+
+def test_a_restarted_exosystem_rejoins_a_real_time_run_on_the_run_time(fleet, tmp_path):
+    from formation_control.bag.reader import read_run
+    from formation_control.core.scenario import load_scenario
+    from formation_control.core.simulation import simulate
+
+    bag = tmp_path / "bag"
+    duration, rate = 14.0, 200.0
+    f = fleet(mode="realtime", duration=duration, rate=rate, bag=bag)
+    f.start_all()
+    t0 = _started(f)
+    time.sleep(max(0.0, t0 + 2.0 - time.time()))
+    f.procs["exosystem"].kill()
+    killed = time.time()
+    named = f.supervisor_line(r"watchdog: /formation_exosystem \(exosystem\)", 10)
+    assert named is not None and named[0] - killed < 2.0, f.log("supervisor")[-3000:]
+    f.start("exosystem")
+    got = f.supervisor_line(r"exosystem rejoins at t = ", 30)
+    assert got is not None, f.log("supervisor")[-3000:]
+    assert "follows from the schedule" in got[1]
+    assert f.wait("supervisor", 60) == 0, f.log("supervisor")[-3000:]
+    assert f.wait("recorder", 60) == 0
+    assert "rejoining at t = " in f.log("exosystem"), f.log("exosystem")[-2000:]
+
+    # the restarted process published d(t_k) of the run's own steps: every disturbance
+    # stamped after the restart equals the reference's at its step
+    sc = load_scenario(SCENARIO)
+    ref = simulate(sc, time="sampled", rate=rate, duration=duration)
+    run = read_run(bag)
+    rejoined = float(re.search(r"rejoins at t = ([0-9.]+)", got[1]).group(1))
+    every = int(round(rate / sc.log_rate))  # the reference holds the logged steps
+    for i, name in enumerate(ROBOTS):
+        r = run["robot"][name]
+        k = np.rint(r["t_d"] * rate).astype(int)
+        after = (r["t_d"] > rejoined + 0.05) & (k % every == 0) & (k // every < ref.t.size)
+        assert after.sum() > 100, (name, after.sum())
+        np.testing.assert_allclose(r["d"][after], ref.d[k[after] // every, i], rtol=0, atol=1e-9)

@@ -363,10 +363,17 @@ class FormationNode(Node):
         self.rejoined_at(msg.run_time + (time.monotonic() - arrived))
         self.checkpoint = Checkpoint.from_json(msg.checkpoint) if msg.checkpoint else None
         self.get_logger().info(
-            f"rejoining at t = {self.now_seconds():.2f} s from "
-            + (f"the checkpoint of step {self.checkpoint.k}" if self.checkpoint else "the start")
+            f"rejoining at t = {self.now_seconds():.2f} s {self.rejoined_from()}"
         )
         return True
+
+    def rejoined_from(self) -> str:
+        """Where a rejoining node takes its state from (for the log line)."""
+        return (
+            f"from the checkpoint of step {self.checkpoint.k}"
+            if self.checkpoint
+            else "from the start"
+        )
 
     # -------------------------------------------------------------------- time
     @property

@@ -8,7 +8,9 @@ publishes ``/robot_i/disturbance`` = d_i(t_k) for k = 0..K, advancing
 Lockstep: runs ahead of the plants by at most ``window`` steps (default 200,
 below the disturbance QoS depth 1000), paced by the supervisor's ``/clock``
 (the progress of the slowest robot).  Realtime: publishes d(t_k) on a timer
-at the rate (ROS clock; see ``robot.py`` for the clock).
+at the rate (ROS clock; see ``robot.py`` for the clock); a restarted exosystem
+process rejoins a running real-time run on the supervisor's run time, stepping
+w from w(0) to it (the same steps as the first process made).
 
 Parameters: ``scenario``, ``mode``, ``rate`` (0 = scenario's),
 ``expect_recorder``, ``window``, and rclpy's ``use_sim_time``.
@@ -87,6 +89,9 @@ class ExosystemNode(FormationNode):
             self.create_timer(self.h, self._rt_tick)
         else:
             self._pump()
+
+    def rejoined_from(self) -> str:
+        return "from w(0), stepped to the run time as at the start"
 
     def _publish_one(self) -> None:
         sch = self.schedule

@@ -48,6 +48,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray, String
 
 from formation_control.contract.fleet import (
+    EXOSYSTEM_PROCESS,
     REJOIN_DETAIL,
     WATCHDOG_PERIOD,
     WATCHDOG_TIMEOUT,
@@ -200,27 +201,31 @@ class SupervisorNode(FormationNode):
         elif self.started and st.state == "waiting" and st.detail == REJOIN_DETAIL:
             self._hand_over(process, st.instance)
 
-    def _hand_over(self, robot: str, instance: str) -> None:
-        """Give a restarted robot process its robot's last checkpoint and the run time (real
-        time), once both its nodes ask for it (each has matched the hand-over topic, so it
-        arrives now)."""
-        if self.pub_rejoin is None or instance in self.rejoins or robot not in self.progress:
+    def _hand_over(self, process: str, instance: str) -> None:
+        """Give a restarted process the run time (real time) and, a robot's, its robot's
+        last checkpoint, once all its nodes ask for it (each has matched the hand-over
+        topic, so it arrives now).  The exosystem needs no checkpoint: its state at any
+        step follows from the schedule."""
+        if self.pub_rejoin is None or instance in self.rejoins:
             return
-        asking = [self.status.get(n, (None,))[0] for n, p in self.fleet.items() if p == robot]
+        if process not in self.progress and process != EXOSYSTEM_PROCESS:
+            return
+        asking = [self.status.get(n, (None,))[0] for n, p in self.fleet.items() if p == process]
         if not all(
             st is not None and st.detail == REJOIN_DETAIL and st.instance == instance
             for st in asking
         ):
             return
         self.rejoins.add(instance)
-        raw = self.checkpoints.get(robot)
+        raw = self.checkpoints.get(process)
         ckpt = deserialize_message(raw, String).data if raw is not None else ""
         run_time = time.monotonic() - self._wall0
-        self.pub_rejoin.publish(String(data=Rejoin(robot, run_time, ckpt, instance).to_json()))
-        self.get_logger().info(
-            f"{robot} rejoins at t = {run_time:.2f} s "
-            + ("from its last checkpoint" if ckpt else "(no checkpoint yet: initial state)")
-        )
+        self.pub_rejoin.publish(String(data=Rejoin(process, run_time, ckpt, instance).to_json()))
+        if process == EXOSYSTEM_PROCESS:
+            how = "(its state follows from the schedule)"
+        else:
+            how = "from its last checkpoint" if ckpt else "(no checkpoint yet: initial state)"
+        self.get_logger().info(f"{process} rejoins at t = {run_time:.2f} s {how}")
 
     def missing(self) -> list[str]:
         """Nodes of the fleet not ready yet, with what they wait for, and own subscriptions."""
