@@ -75,8 +75,9 @@ def _alarm(signum, frame):
 def run_one(job: tuple[str, str, float]) -> dict:
     """Simulate one (scenario, mode, time limit); ``scenario`` is ``seed:N`` or a file path.
 
-    A run that has not finished within the limit (an adaptive solver creeping
-    along a diverging solution) is reported as diverged."""
+    A run that has not finished within the limit is reported as timed out, not as
+    diverged: an adaptive solver creeping along a diverging solution and a run slowed
+    down by a loaded machine look the same from here (rerun it alone to tell)."""
     from formation_control.core.generator import generate_scenario
     from formation_control.core.scenario import load_scenario, parse_scenario
     from formation_control.core.simulation import fleet_norms, simulate
@@ -99,7 +100,7 @@ def run_one(job: tuple[str, str, float]) -> dict:
     except (RuntimeError, FloatingPointError, ValueError) as err:
         out = {"error": str(err).splitlines()[0]}
     except _TimeoutError:
-        out = {"error": f"no result within {limit:g} s"}
+        out = {"error": f"no result within {limit:g} s", "timed_out": True}
     finally:
         signal.alarm(0)
     out.update(
@@ -116,7 +117,7 @@ def run_one(job: tuple[str, str, float]) -> dict:
 def checks(r: dict) -> list[str]:
     """The issue's failed checks for one row (empty: all pass)."""
     if "error" in r:
-        return ["diverged"]
+        return ["timed out"] if r.get("timed_out") else ["diverged"]
     fails = []
     if r["mode"] == "continuous":
         if r["t1"] is None or r["t1"] > 10.0:
@@ -142,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--modes", default="continuous,sampled")
     ap.add_argument("--scenario", action="append", default=[], help="extra scenario file")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes")
-    ap.add_argument("--limit", type=float, default=300.0, help="wall s per run, then: diverged")
+    ap.add_argument("--limit", type=float, default=300.0, help="wall s per run, then: timed out")
     args = ap.parse_args(argv)
     modes = [m for m in args.modes.split(",") if m]
     if any(m not in ("continuous", "sampled") for m in modes) or args.count < 0:
@@ -204,7 +205,7 @@ def _print_row(r: dict) -> None:
     if "error" in r:
         print(
             f"| {r['label']} | {r['N']} | {r['k']} | {r['p']} | {r['mode']} "
-            f"| error: {r['error']} | | | | | {r['wall']:.1f} | diverged |",
+            f"| error: {r['error']} | | | | | {r['wall']:.1f} | {checks(r)[0]} |",
             flush=True,
         )
         return
