@@ -24,8 +24,8 @@
    latched phase reaches everyone, and exits.
 5. Watchdog: a node whose status has not arrived for ``watchdog_timeout`` s
    is named (its process, its last step), the longest silent first, and only
-   while other processes are heard: a look that comes late, or while nobody
-   is heard, waits for the statuses queued meanwhile (``contract.fleet.overdue``).
+   while other processes are heard: while nobody is, the statuses queued
+   meanwhile come first (``contract.fleet.overdue``).
    Lockstep: the run cannot go on —
    phase ``aborted`` (the recorder closes the bag, the nodes exit), one error
    line, exit 1.  Real time: a warning, the others go on; a restarted robot
@@ -164,7 +164,6 @@ class SupervisorNode(FormationNode):
         self.h = 1.0 / self.own_schedule.rate
         self.pub_schedule.publish(String(data=self.own_schedule.to_json()))
         self._graph_timer = self.create_timer(0.05, self._check_fleet, clock=self._steady)
-        self._watched = time.monotonic()  # the watchdog's last look
         self.create_timer(WATCHDOG_PERIOD, self._watchdog, clock=self._steady)
         self._rt_timer = None
 
@@ -271,10 +270,7 @@ class SupervisorNode(FormationNode):
     def _watchdog(self) -> None:
         if self.failure is not None or "finished" in self.announced:
             return
-        now, before = time.monotonic(), self._watched
-        self._watched = now
-        if now - before > 3 * WATCHDOG_PERIOD:
-            return  # this process was held up: the statuses queued meanwhile come first
+        now = time.monotonic()
         last_seen = {node: t for node, (_, t) in self.status.items()}
         for node in overdue(last_seen, now, self.watchdog_timeout, self.silent, self.fleet):
             st, t = self.status[node]
