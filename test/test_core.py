@@ -214,6 +214,58 @@ def test_sylvester_eq21(freqs):
     assert np.abs(res).max() <= 1e-12 * max(1.0, np.abs(N @ Psi).max())
 
 
+
+def test_linalg_agrees_with_scipy():
+    """core.linalg's expm, Sylvester solve and block diagonal against scipy.linalg's."""
+    import scipy.linalg
+
+    from formation_control.core import linalg
+
+    rng = np.random.default_rng(14)
+    for n in (1, 2, 4, 7, 12):
+        for scale in (1e-4, 1e-2, 0.2, 1.0, 3.0, 20.0):  # every Padé degree, and squaring
+            A = scale * rng.standard_normal((n, n))
+            ref = scipy.linalg.expm(A)
+            assert np.abs(linalg.expm(A) - ref).max() <= 1e-12 * max(1.0, np.abs(ref).max())
+    # the matrices the model exponentiates: Φh (3), a rotation per harmonic, exactly known
+    Phi = phi_matrix([3.0, 7.0], bias=True)
+    for h in (1e-3, 0.1, 2.0):
+        exact = np.eye(5)
+        for b, w in ((1, 3.0), (3, 7.0)):
+            c, s = np.cos(w * h), np.sin(w * h)
+            exact[b : b + 2, b : b + 2] = [[c, -s], [s, c]]
+        assert np.abs(linalg.expm(Phi * h) - exact).max() <= 1e-14
+        # and the controller's ZOH block
+        blk = np.block([[H_P * h, np.eye(2) * h], [np.zeros((2, 4))]])
+        ref = scipy.linalg.expm(blk)
+        assert np.abs(linalg.expm(blk) - ref).max() <= 1e-14 * max(1.0, np.abs(ref).max())
+    for m in (2, 3, 5, 9):
+        A = rng.standard_normal((m, m)) - 4 * np.eye(m)
+        B = rng.standard_normal((m, m)) - 4 * np.eye(m)
+        Q = rng.standard_normal((m, m))
+        ref = scipy.linalg.solve_sylvester(A, B, Q)
+        assert np.abs(linalg.solve_sylvester(A, B, Q) - ref).max() <= 1e-12 * np.abs(ref).max()
+    blocks = [np.array([[2.0]]), np.arange(6.0).reshape(2, 3), np.zeros((1, 1))]
+    assert np.array_equal(linalg.block_diag(*blocks), scipy.linalg.block_diag(*blocks))
+    with pytest.raises(ValueError, match="square"):
+        linalg.expm(np.ones((2, 3)))
+
+
+def test_node_processes_do_not_import_scipy():
+    """A node process's imports (its start-up) stay off scipy: core.linalg covers the model."""
+    code = (
+        "import sys\n"
+        "import formation_control.nodes.robot, formation_control.nodes.supervisor\n"
+        "import formation_control.nodes.exosystem, formation_control.tools.demo\n"
+        "from formation_control.core.group import RobotGroup\n"
+        "from formation_control.core.scenario import load_scenario\n"
+        f"sc = load_scenario({str(PAPER)!r})\n"
+        "RobotGroup(sc, [0]).prepare(1e-3)\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
+
 def test_check_assumptions_names_A0_A1_A2():
     Phi = phi_matrix([F0])
     check_assumptions(H_P, N_P, Phi)  # the paper's values pass

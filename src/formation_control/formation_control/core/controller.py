@@ -33,9 +33,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from .autogain import AutoGain
+from .linalg import expm
 
 __all__ = [
     "AutoGain",
@@ -385,7 +385,7 @@ class Controller:
                 blk = np.zeros((2 * m, 2 * m))
                 blk[:m, :m] = self.H[i] * h
                 blk[:m, m:] = np.eye(m) * h
-                E = scipy.linalg.expm(blk)
+                E = expm(blk)
                 Ad[i], Bd[i] = E[:m, :m], E[:m, m:]
             self._disc[h] = (Ad, Bd)
         return self._disc[h]

@@ -13,7 +13,8 @@ Conventions (``shared/paper/NOTES.md``, pins 2-3):
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
+
+from .linalg import block_diag, expm, solve_sylvester
 
 __all__ = [
     "ExosystemError",
@@ -39,12 +40,12 @@ def phi_matrix(frequencies: np.ndarray, bias: bool = False) -> np.ndarray:
     frequencies = np.atleast_1d(np.asarray(frequencies, dtype=float))
     blocks = [np.zeros((1, 1))] if bias else []
     blocks += [w * J for w in frequencies]
-    return scipy.linalg.block_diag(*blocks)
+    return block_diag(*blocks)
 
 
 def sylvester_T(H: np.ndarray, N: np.ndarray, Psi: np.ndarray, Phi: np.ndarray) -> np.ndarray:
     """Solve (21) ``T Φ - H T = N Ψ`` for ``T`` (``(m, m)``)."""
-    return scipy.linalg.solve_sylvester(-H, Phi, N @ Psi)
+    return solve_sylvester(-H, Phi, N @ Psi)
 
 
 def check_assumptions(H: np.ndarray, N: np.ndarray, Phi: np.ndarray, what: str = "") -> None:
@@ -72,4 +73,4 @@ def check_assumptions(H: np.ndarray, N: np.ndarray, Phi: np.ndarray, what: str =
 
 def transition(Phi: np.ndarray, h: float) -> np.ndarray:
     """Exact transition matrix ``exp(Φ h)`` of the exosystem over ``h`` seconds."""
-    return scipy.linalg.expm(Phi * h)
+    return expm(Phi * h)

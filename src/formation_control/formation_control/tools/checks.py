@@ -3,15 +3,29 @@
 :func:`output_dir_problem` says why a path cannot become an output directory
 (an existing file, a file among its parents, no write permission, a name the
 file system refuses); :func:`bag_path_problem` why a path cannot be a bag.
-Both return ``None`` when the path is usable.
+Both return ``None`` when the path is usable.  :func:`positive_float` is the argparse
+type of a rate or a duration.
 """
 
 from __future__ import annotations
 
+import argparse
+import math
 import os
 from pathlib import Path
 
-__all__ = ["bag_path_problem", "output_dir_problem"]
+__all__ = ["bag_path_problem", "output_dir_problem", "positive_float"]
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(x) or x <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return x
 
 
 def _exists(p: Path) -> bool:

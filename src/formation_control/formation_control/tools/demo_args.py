@@ -14,7 +14,7 @@ from pathlib import Path
 
 from formation_control.contract.processes import DISCOVERY, run_processes, select_processes
 
-from .sim import positive_float
+from .checks import positive_float
 
 __all__ = ["DemoError", "MAX_DOMAIN_ID", "default_scenario", "parse_args", "validate"]
 

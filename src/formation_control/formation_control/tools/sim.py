@@ -11,26 +11,14 @@ arguments print one line and exit with status 2.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import warnings
 
 from ..core.outputs import write_outputs
 from ..core.scenario import ScenarioError, check_run_bounds, load_scenario
 from ..core.simulation import simulate
-from .checks import output_dir_problem
+from .checks import output_dir_problem, positive_float
 from .progress import ProgressBar
-
-
-def positive_float(text: str) -> float:
-    """argparse type: a finite number > 0."""
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(x) or x <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return x
 
 
 def build_parser() -> argparse.ArgumentParser:
