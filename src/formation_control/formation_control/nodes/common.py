@@ -59,11 +59,28 @@ def qos_profile(spec: QosSpec) -> QoSProfile:
 
 
 # ------------------------------------------------------------------ parameters
+#: the scenarios this process has loaded: (absolute path, mtime, size) -> Scenario
+_LOADED: dict[tuple[str, int, int], Scenario] = {}
+
+
 def load_checked_scenario(path: str) -> Scenario:
+    """The scenario file ``path``, loaded once per process: a robot's plant and controller
+    (and every node of an in-process fleet) naming the same unchanged file share one
+    :class:`~formation_control.core.scenario.Scenario` (the nodes only read it)."""
     if not path:
         raise ConfigError("parameter 'scenario' is required (path to a scenario YAML)")
     try:
-        return load_scenario(path)
+        st = os.stat(path)
+        key = (os.path.abspath(path), st.st_mtime_ns, st.st_size)
+    except OSError:
+        key = None  # load_scenario says why
+    if key is not None and key in _LOADED:
+        return _LOADED[key]
+    try:
+        sc = load_scenario(path)
+        if key is not None:
+            _LOADED[key] = sc
+        return sc
     except ScenarioError as exc:
         raise ConfigError(str(exc)) from None
     except OSError as exc:
