@@ -193,6 +193,8 @@ class SupervisorNode(FormationNode):
                 self.warn_throttled(st.node, lambda: f"{st.detail}")
         elif self.started and st.state == "waiting" and st.detail == REJOIN_DETAIL:
             self._hand_over(process, st.instance)
+        elif not self.started and st.state == "ready":
+            self._check_fleet()  # the last node's ready starts the run now, not a poll later
 
     def _hand_over(self, robot: str, instance: str) -> None:
         """Give a restarted robot process its robot's last checkpoint and the run time (real
