@@ -214,7 +214,6 @@ def test_sylvester_eq21(freqs):
     assert np.abs(res).max() <= 1e-12 * max(1.0, np.abs(N @ Psi).max())
 
 
-
 def test_linalg_agrees_with_scipy():
     """core.linalg's expm, Sylvester solve and block diagonal against scipy.linalg's."""
     import scipy.linalg
@@ -265,6 +264,7 @@ def test_node_processes_do_not_import_scipy():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout
+
 
 def test_check_assumptions_names_A0_A1_A2():
     Phi = phi_matrix([F0])
