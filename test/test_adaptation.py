@@ -53,6 +53,30 @@ def test_generated_scenarios_are_valid_deterministic_and_round_trip():
     assert ks == {1, 2, 3}
 
 
+@pytest.mark.parametrize("n", [4, 16, 32])
+def test_generated_fleet_of_a_given_size(n):
+    """``n_robots``/``graph``/``harmonics`` (bench/bench_scaling.py): a valid ring with
+    chords of that size, its loop without adaptation stable, the modes of (19) within the
+    generator's bounds; and the other seeds' draws are not disturbed (the default path)."""
+    from formation_control.core.generator import FASTEST_MODE, SLOWEST_MODE_LARGE
+
+    doc = generate_scenario(14, n, "chords", 1)
+    assert doc == generate_scenario(14, n, "chords", 1)
+    sc = parse_scenario(doc)
+    assert sc.n_robots == n and sc.graph.n_edges > n  # the ring and at least one chord
+    assert all(len(r.frequencies) == 1 for r in sc.robots)
+    assert frozen_loop_growth(doc) <= GROWTH_LIMIT
+    B = sc.graph.incidence
+    lam = np.linalg.eigvalsh(B @ B.T)
+    factors = [x for r in sc.robots for x in (1.0 / r.mass, r.d_ac**2 / r.inertia)]
+    assert sc.lambda_z * lam[-1] * max(factors) <= FASTEST_MODE + 1e-9
+    assert sc.lambda_z * lam[1] * min(factors) >= SLOWEST_MODE_LARGE - 1e-9
+    with pytest.raises(ValueError, match="at least 3"):
+        generate_scenario(14, 2)
+    with pytest.raises(ValueError, match="graph must be one of"):
+        generate_scenario(14, 5, "star")
+
+
 # robot 2 of the fleet seed 27 drew before the check: its true inertia is 24 % below nominal
 _UNSTABLE_ROBOT_2 = {
     "delta": -0.198,

@@ -158,15 +158,32 @@ def _robot_body(rng: np.random.Generator) -> tuple[float, float, float]:
     return mass, inertia, d_ac
 
 
-def _formation_gain(B: np.ndarray, fleet) -> float | None:
+#: 1/s: the slowest mode of (19) a drawn fleet gets, and the fastest it may have
+SLOWEST_MODE, FASTEST_MODE = 1.5, 60.0
+#: 1/s: a fleet larger than the draws' ten (``n_robots``) may settle this slowly instead
+SLOWEST_MODE_LARGE = 0.5
+
+
+def _formation_gain(B: np.ndarray, fleet, slowest_min: float | None = None) -> float | None:
     """``λ_z`` giving the slowest mode of (19), ``λ_z λ₂(L) min_i(1/m_i, d_i²/I_i)``, a rate
-    of 1.5 1/s (the formation settles long before the mismatch at 15 s), or ``None`` when
-    the fastest mode ``λ_z λ_max(L) max_i(...)`` would exceed 60 1/s (then redraw)."""
+    of :data:`SLOWEST_MODE` (the formation settles long before the mismatch at 15 s), or
+    ``None`` when the fastest mode ``λ_z λ_max(L) max_i(...)`` would exceed
+    :data:`FASTEST_MODE` (then redraw).
+
+    With ``slowest_min``, a fleet whose fastest mode would exceed it gets the ``λ_z`` that
+    puts the fastest mode at :data:`FASTEST_MODE` instead, if its slowest mode is then at
+    least ``slowest_min`` (the bodies of a large fleet spread over the whole drawn range,
+    and ``λ_max/λ₂`` of a ring with chords grows with it, so nearly every draw of 16 or 32
+    robots fails the default)."""
     lam = np.linalg.eigvalsh(B @ B.T)
     factors = [x for m, i, d in fleet for x in (1.0 / m, d * d / i)]
-    lambda_z = round(float(1.5 / (lam[1] * min(factors))), 2)
-    if lambda_z * lam[-1] * max(factors) > 60.0:
-        return None
+    lambda_z = round(float(SLOWEST_MODE / (lam[1] * min(factors))), 2)
+    if lambda_z * lam[-1] * max(factors) > FASTEST_MODE:
+        if slowest_min is None:
+            return None
+        lambda_z = math.floor(100.0 * FASTEST_MODE / (lam[-1] * max(factors))) / 100.0
+        if lambda_z * lam[1] * min(factors) < slowest_min:
+            return None
     return lambda_z
 
 
@@ -187,11 +204,31 @@ def _initial_offsets(rng: np.random.Generator, B: np.ndarray, fleet, lambda_z: f
     return offsets / max(1.0, worst), headings
 
 
-def generate_scenario(seed: int) -> dict[str, Any]:
-    """A random valid scenario document (the schema of docs/scenario.md) from ``seed``."""
+def generate_scenario(
+    seed: int,
+    n_robots: int | None = None,
+    graph: str | None = None,
+    harmonics: int | None = None,
+) -> dict[str, Any]:
+    """A random valid scenario document (the schema of docs/scenario.md) from ``seed``.
+
+    ``n_robots`` (>= 3), ``graph`` (one of :data:`GRAPH_KINDS`) and ``harmonics`` (``k``,
+    1-3) replace the drawn fleet size, graph kind and harmonics (the benches' fleets of a
+    given size); the draws still happen, so without them a seed gives the scenario it
+    always gave.  A fleet of more than 10 robots may settle more slowly
+    (:data:`SLOWEST_MODE_LARGE`, :func:`_formation_gain`).
+    """
     rng = np.random.default_rng(seed)
     n = int(rng.integers(3, 11))
     kind = GRAPH_KINDS[int(rng.integers(len(GRAPH_KINDS)))]
+    if n_robots is not None:
+        if n_robots < 3:
+            raise ValueError(f"a generated fleet has at least 3 robots, not {n_robots}")
+        n = int(n_robots)
+    if graph is not None:
+        if graph not in GRAPH_KINDS:
+            raise ValueError(f"graph must be one of {', '.join(GRAPH_KINDS)}, not {graph!r}")
+        kind = graph
     if kind == "complete" and n > 6:
         kind = "chords"
     if kind == "chords" and n == 3:  # the ring of three has no chord left
@@ -200,9 +237,14 @@ def generate_scenario(seed: int) -> dict[str, Any]:
     r_star = _formation(rng, n)
     z_star = B.T @ r_star
     k = int(rng.integers(1, 4))
+    if harmonics is not None:
+        if harmonics not in (1, 2, 3):
+            raise ValueError(f"harmonics must be 1, 2 or 3, not {harmonics}")
+        k = int(harmonics)
+    large = SLOWEST_MODE_LARGE if n > 10 else None
     while True:
         fleet = [_robot_body(rng) for _ in range(n)]
-        lambda_z = _formation_gain(B, fleet)
+        lambda_z = _formation_gain(B, fleet, large)
         if lambda_z is not None:
             break
     offsets, headings = _initial_offsets(rng, B, fleet, lambda_z)
