@@ -176,6 +176,7 @@ def run(args, scenario) -> int:
         last_t, last_change = None, time.monotonic()
         sup_done_at = None
         first_clock = None
+        startup_cpu = None  # the children's CPU time at the first /clock [s]
         while True:
             if sigs.received:
                 break
@@ -191,6 +192,7 @@ def run(args, scenario) -> int:
                 last_t, last_change = t, now
                 if first_clock is None:
                     first_clock = now
+                    startup_cpu = group.cpu_seconds()
             # failures
             sup_done = any(c.name == "supervisor" and c.poll() is not None for c in group.children)
             for c in group.children:
@@ -266,7 +268,8 @@ def run(args, scenario) -> int:
     _say(
         f"[demo] run finished: {sim_t:g} s simulated in {wall:.2f} s wall "
         f"(RTF {sim_t / wall:.3f}, {sim_t * args.rate / wall:.0f} steps/s; "
-        f"startup {startup:.1f} s before the first /clock)"
+        f"startup {startup:.2f} s before the first /clock"
+        + (f", the children's CPU by then {startup_cpu:.2f} s)" if startup_cpu is not None else ")")
     )
     cpu = resource.getrusage(resource.RUSAGE_CHILDREN)
     _say(

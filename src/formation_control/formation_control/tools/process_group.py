@@ -167,6 +167,20 @@ class ProcessGroup:
     def alive(self) -> list[Child]:
         return [c for c in self.children if c.poll() is None]
 
+    def cpu_seconds(self) -> float | None:
+        """CPU time (user + system) the running children have used so far (Linux ``/proc``;
+        ``None`` where it cannot be read)."""
+        total = 0.0
+        tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        for c in self.alive():
+            try:
+                with open(f"/proc/{c.pid}/stat", encoding="ascii") as fh:
+                    fields = fh.read().rsplit(")", 1)[1].split()
+            except (OSError, IndexError):
+                return None
+            total += (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+        return total
+
     def interrupt(self, children: list[Child] | None = None, force: bool = False) -> bool:
         """SIGINT, once, to ``children`` (default: all) still running; returns at once.
 
