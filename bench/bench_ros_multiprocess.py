@@ -5,7 +5,8 @@ Runs ``formation_demo`` (one process per robot, the exosystem, the supervisor an
 unless ``--no-record``, the recorder) for the paper scenario in lockstep, with and
 without the recorder, and prints simulated time, wall time of the run (start of
 the children to the supervisor/recorder exit, i.e. without the analysis),
-real-time factor and control steps per second.
+real-time factor and control steps per second, and the start-up (the children
+launched to the first ``/clock``) with the children's CPU time by then.
 
 ``--profile robot_1`` also runs that child under cProfile
 (``FORMATION_DEMO_PROFILE``, see ``tools/demo.py``) and prints its top functions.
@@ -33,6 +34,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 FINISHED = re.compile(r"run finished: ([0-9.]+) s simulated in ([0-9.]+) s wall")
 CPU = re.compile(r"CPU of the children: ([0-9.]+) s")
+STARTUP = re.compile(
+    r"startup ([0-9.]+) s before the first /clock(?:, the children's CPU by then ([0-9.]+) s)?"
+)
 
 
 def _demo() -> list[str]:
@@ -82,6 +86,9 @@ def run_variant(
     steps = sim * rate
     cpu_m = CPU.search(proc.stdout)
     cpu = float(cpu_m.group(1)) if cpu_m else float("nan")
+    st_m = STARTUP.search(proc.stdout)
+    startup = float(st_m.group(1)) if st_m else float("nan")
+    startup_cpu = float(st_m.group(2)) if st_m and st_m.group(2) else float("nan")
     row = {
         "label": label,
         "sim": sim,
@@ -90,11 +97,17 @@ def run_variant(
         "rtf": sim / wall,
         "steps_s": steps / wall,
         "cpu": cpu,
+        "startup": startup,
+        "startup_cpu": startup_cpu,
     }
     print(
         f"{label:<22s} sim {sim:7.2f} s  wall {wall:8.2f} s  RTF {sim / wall:6.3f}  "
         f"{steps / wall:8.1f} steps/s  CPU {cpu:6.1f} s = {1e3 * cpu / steps:5.2f} ms/step "
         f"(start-up included; total incl. start-up+analysis {total:.1f} s)"
+    )
+    print(
+        f"{'':<22s} start-up (launch to the first /clock) {startup:.2f} s, "
+        f"the children's CPU by then {startup_cpu:.2f} s"
     )
     return row
 
