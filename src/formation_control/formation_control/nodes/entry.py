@@ -9,7 +9,8 @@ nothing yet); from then on it stops the building of the nodes or their
 spinning, and they and the ROS context are destroyed (``lifecycle.StopSignals``).
 Once ``main`` has released its nodes, files and ROS context the process ends
 without the interpreter's teardown
-(:func:`~formation_control.contract.signals.exit_now`).
+(:func:`~formation_control.contract.signals.exit_now`).  The message packages'
+code generator is not imported (:func:`skip_code_generator`).
 """
 
 from __future__ import annotations
@@ -21,8 +22,21 @@ from typing import NoReturn
 from formation_control.contract.signals import exit_now, install_early
 
 
+def skip_code_generator() -> None:
+    """Keep ``rosidl_generator_py``'s code generator out of this process.
+
+    Every message type's type support imports the package ``rosidl_generator_py``
+    (for ``import_type_support``), whose ``__init__`` also imports its code generator
+    (``rosidl_parser``, ``lark``, ``em``: about 25 ms of CPU per process) only to offer
+    ``generate_py``, in a ``try`` that tolerates an ``ImportError``.  A node process
+    never generates code; ``None`` in ``sys.modules`` makes that one import fail.
+    """
+    sys.modules.setdefault("rosidl_generator_py.generate_py_impl", None)
+
+
 def _run(module: str) -> NoReturn:
     install_early()
+    skip_code_generator()
     exit_now(importlib.import_module(f"formation_control.nodes.{module}").main())
 
 

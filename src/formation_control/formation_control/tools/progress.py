@@ -103,6 +103,9 @@ class Listener:
     """A tiny rclpy node: latest ``/clock`` (raw CDR, not deserialized) and the phase."""
 
     def __init__(self):
+        from formation_control.nodes.entry import skip_code_generator
+
+        skip_code_generator()  # before the first message type support loads
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
