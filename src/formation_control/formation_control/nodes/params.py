@@ -76,16 +76,19 @@ def declare(node: Node, extra: dict | None = None, common: bool = True) -> dict:
     return values
 
 
-def scenario_or_schedule(prog: str) -> Scenario | None:
+def scenario_or_schedule(prog: str, probe: Node | None = None) -> Scenario | None:
     """``None`` if the process's ``scenario`` parameter names a file (the nodes load it),
     else the scenario of the supervisor's schedule, waited for (one file on one host).
 
-    rclpy must be initialized.  A short-lived node without parameter services reads
-    the parameter the way the nodes will and listens to ``/formation/schedule``.
+    rclpy must be initialized.  A short-lived node without parameter services
+    (``probe``, or one of its own) reads the parameter the way the nodes will and
+    listens to ``/formation/schedule``.
     """
     import rclpy
 
-    probe = Node("_formation_scenario", start_parameter_services=False)
+    own = probe is None
+    if own:
+        probe = Node("_formation_scenario", start_parameter_services=False)
     got: list[Schedule] = []
 
     def on_schedule(msg: String) -> None:
@@ -106,7 +109,8 @@ def scenario_or_schedule(prog: str) -> Scenario | None:
         except KeyboardInterrupt:
             pass
     finally:
-        probe.destroy_node()
+        if own:
+            probe.destroy_node()
     if not got:
         raise ConfigError("stopped before the supervisor's schedule (and so the scenario) arrived")
     try:

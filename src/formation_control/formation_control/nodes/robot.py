@@ -65,22 +65,25 @@ from .robot_base import ROBOT_PARAMS, IntraProcess, RobotNode
 __all__ = ["PlantNode", "ControllerNode", "IntraProcess", "main", "build_robot", "robot_id"]
 
 
-def robot_id() -> str:
+def robot_id(probe: Node | None = None) -> str:
     """The robot this process runs: the namespace's name, else parameter ``robot_id``.
 
     The namespace of ``/<robot_id>/plant`` has to be known before the node exists,
-    so a short-lived node without parameter services reads it the way rcl parses
-    the command line (the process's ``__ns`` remapping, what a launch file's
-    ``namespace=`` gives; a global ``-p robot_id:=…`` or a ``/**:`` entry of a
-    ``--params-file``).  With both, they must agree.  Node-keyed entries
-    (``/robot_1/plant:``) then reach the robot's nodes as usual.
+    so a short-lived node without parameter services (``probe``, or one of its own)
+    reads it the way rcl parses the command line (the process's ``__ns`` remapping,
+    what a launch file's ``namespace=`` gives; a global ``-p robot_id:=…`` or a
+    ``/**:`` entry of a ``--params-file``).  With both, they must agree.  Node-keyed
+    entries (``/robot_1/plant:``) then reach the robot's nodes as usual.
     """
-    probe = Node("_formation_robot_id", start_parameter_services=False)
+    own = probe is None
+    if own:
+        probe = Node("_formation_robot_id", start_parameter_services=False)
     try:
         given = declare(probe, {"robot_id": ROBOT_PARAMS["robot_id"]}, common=False)["robot_id"]
         namespace = probe.get_namespace().strip("/")
     finally:
-        probe.destroy_node()
+        if own:
+            probe.destroy_node()
     from_ns = namespace.rsplit("/", 1)[-1]
     if given and from_ns and given != from_ns:
         raise ConfigError(
@@ -114,8 +117,15 @@ def main(args=None) -> int:
         return print_help("formation_robot", __doc__.split("\n\n")[0], {**PARAMS, **ROBOT_PARAMS})
 
     def build():
-        name = robot_id()
-        nodes = build_robot(name, scenario_or_schedule("formation_robot"))
+        # one short-lived probe reads the robot and the scenario (each node made and
+        # destroyed is discovery traffic for every other process of the run)
+        probe = Node("_formation_robot_probe", start_parameter_services=False)
+        try:
+            name = robot_id(probe)
+            scenario = scenario_or_schedule("formation_robot", probe)
+        finally:
+            probe.destroy_node()
+        nodes = build_robot(name, scenario)
         done = Future()
 
         def check():
