@@ -20,7 +20,11 @@ cProfile (``DIR/logs/<name>.prof``).
 
 Progress comes from ``/formation/phase`` and ``/clock`` through a small rclpy
 listener node in this process (:mod:`.progress`) (a one-line bar on a terminal, plain periodic
-lines otherwise).  When the supervisor and the recorder have exited, the rest
+lines otherwise).  The run's wall time and its start-up (launch to the first
+``/clock``, printed with the children's CPU time by then) count from the start the
+supervisor announces (the schedule's ``start_time``, latched: the listener may
+discover the run late), or, with the supervisor on another host, from the first
+``/clock`` the listener gets.  When the supervisor and the recorder have exited, the rest
 is stopped and the analysis (:func:`formation_control.tools.analyze.analyze`)
 writes ``DIR/{timeseries.csv, metrics.json, figure2.png, paths.png}``.
 
@@ -176,7 +180,11 @@ def run(args, scenario) -> int:
         last_t, last_change = None, time.monotonic()
         sup_done_at = None
         first_clock = None
-        startup_cpu = None  # the children's CPU time at the first /clock [s]
+        # the start (the supervisor's start_time, on this host's monotonic clock; else the
+        # first /clock the listener got, which may be late: it discovers the run late)
+        start_at = None
+        local_supervisor = any(c.name == "supervisor" for c in group.children)
+        cpu_samples: list[tuple[float, float]] = []  # (monotonic, children's CPU) until then
         while True:
             if sigs.received:
                 break
@@ -192,7 +200,15 @@ def run(args, scenario) -> int:
                 last_t, last_change = t, now
                 if first_clock is None:
                     first_clock = now
-                    startup_cpu = group.cpu_seconds()
+            if start_at is None:
+                cpu = group.cpu_seconds()
+                if cpu is not None:
+                    cpu_samples.append((now, cpu))
+                start_time = listener.start_time if listener else None
+                if start_time and local_supervisor:
+                    start_at = now - max(0.0, time.time() - start_time)
+                elif first_clock is not None and not local_supervisor:
+                    start_at = first_clock
             # failures
             sup_done = any(c.name == "supervisor" and c.poll() is not None for c in group.children)
             for c in group.children:
@@ -253,8 +269,13 @@ def run(args, scenario) -> int:
         )
         progress.newline()
         end = time.monotonic()
-        startup = (first_clock if first_clock is not None else end) - progress.start
-        wall = end - (first_clock if first_clock is not None else progress.start)
+        if start_at is None:  # the start never reached the listener
+            start_at = first_clock
+        startup = (start_at if start_at is not None else end) - progress.start
+        wall = end - (start_at if start_at is not None else progress.start)
+        # the children's CPU at the start: the last sample taken before it
+        before = [cpu for at, cpu in cpu_samples if start_at is None or at <= start_at]
+        startup_cpu = (before or [c for _, c in cpu_samples[:1]] or [None])[-1]
         group.stop()  # robots and exosystem (they may already have exited)
     finally:
         if listener is not None:

@@ -2,7 +2,8 @@
 
 :class:`ProgressBar` is ``formation_sim``'s bar (the ``progress`` callback of
 ``simulate``); :class:`Listener` is ``formation_demo``'s rclpy listener of
-``/clock`` and ``/formation/phase`` and :class:`RunProgress` its display.
+``/clock``, ``/formation/phase`` and the start (``/formation/schedule``'s
+``start_time``) and :class:`RunProgress` its display.
 """
 
 from __future__ import annotations
@@ -11,8 +12,9 @@ import sys
 import time
 
 from formation_control.bag.cdr import cdr_stamp
+from formation_control.contract.schedule import Schedule
 from formation_control.contract.timing import stamp_seconds
-from formation_control.contract.topics import TOPIC_CLOCK, TOPIC_PHASE
+from formation_control.contract.topics import TOPIC_CLOCK, TOPIC_PHASE, TOPIC_SCHEDULE
 
 __all__ = ["ProgressBar", "RunProgress", "Listener"]
 
@@ -127,6 +129,9 @@ class Listener:
             durability=DurabilityPolicy.TRANSIENT_LOCAL,
         )
         self.node.create_subscription(String, TOPIC_PHASE, self._on_phase, latched)
+        # the start (latched, so it arrives even when this listener discovers the run late)
+        self.start_time: float | None = None  # the supervisor's system time at the start [s]
+        self.node.create_subscription(String, TOPIC_SCHEDULE, self._on_schedule, latched)
         # best effort, keep-last 1: never back-pressures the supervisor's reliable /clock
         clock_qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT
@@ -139,6 +144,11 @@ class Listener:
         self.phase = msg.data
         if not self.phases or self.phases[-1] != msg.data:
             self.phases.append(msg.data)
+
+    def _on_schedule(self, msg) -> None:
+        sch = Schedule.from_json(msg.data)
+        if sch is not None and sch.start_time:
+            self.start_time = sch.start_time
 
     def _on_clock(self, raw: bytes) -> None:
         stamp = cdr_stamp(raw)
