@@ -199,6 +199,8 @@ class SupervisorNode(FormationNode):
                 self.warn_throttled(st.node, lambda: f"{st.detail}")
         elif self.started and st.state == "waiting" and st.detail == REJOIN_DETAIL:
             self._hand_over(process, st.instance)
+        elif not self.started and st.state == "ready":
+            self._check_fleet()  # the last node's ready starts the run now, not a poll later
 
     def _hand_over(self, process: str, instance: str) -> None:
         """Give a restarted process the run time (real time) and, a robot's, its robot's
