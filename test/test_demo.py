@@ -18,8 +18,10 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
+from queue import Empty, Queue
 
 import numpy as np
 import pytest
@@ -262,6 +264,33 @@ def _alive(pid: int) -> bool:
     return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")
 
 
+def _line_queue(stream) -> Queue:
+    """The lines of ``stream`` as they come, read by a daemon thread; ``""`` at its end."""
+    queue: Queue = Queue()
+
+    def pump() -> None:
+        for line in stream:
+            queue.put(line)
+        queue.put("")
+
+    threading.Thread(target=pump, daemon=True).start()
+    return queue
+
+
+def _drain(queue: Queue, timeout: float) -> list[str]:
+    """The lines left in ``queue`` up to the stream's end, waiting at most ``timeout`` s."""
+    out, end = [], time.monotonic() + timeout
+    while (left := end - time.monotonic()) > 0:
+        try:
+            line = queue.get(timeout=left)
+        except Empty:
+            break
+        if not line:
+            break
+        out.append(line)
+    return out
+
+
 def _interrupt_midrun(sig: int, tmp_path: Path, libexec: str | None = None):
     out = tmp_path / "run"
     env = _env(**({"FORMATION_DEMO_LIBEXEC": libexec} if libexec else {}))
@@ -276,15 +305,22 @@ def _interrupt_midrun(sig: int, tmp_path: Path, libexec: str | None = None):
     lines = []
     deadline = time.monotonic() + 120
     try:
-        # wait until sim time advances (a progress line with t > 1 s)
-        while time.monotonic() < deadline:
-            line = proc.stdout.readline()
+        # wait until sim time advances (a progress line with t > 1 s); lines come through a
+        # queue so that a demo that prints nothing more cannot hold the test past the deadline
+        queue = _line_queue(proc.stdout)
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                line = queue.get(timeout=left)
+            except Empty:
+                break
             if not line:
                 break
             lines.append(line)
             m = re.search(r"\[demo\] t=([0-9.]+)/", line)
             if m and float(m.group(1)) > 1.0:
                 break
+        else:
+            raise AssertionError("no progress line with t > 1 s within 120 s:\n" + "".join(lines))
         pids = _pids_from_output("".join(lines))
         assert len(pids) >= 4, (
             "".join(lines) + proc.stderr.read() if proc.poll() is not None else "".join(lines)
@@ -292,7 +328,8 @@ def _interrupt_midrun(sig: int, tmp_path: Path, libexec: str | None = None):
         assert proc.poll() is None, "demo ended before the signal"
         proc.send_signal(sig)
         t0 = time.monotonic()
-        rest, err = proc.communicate(timeout=10)
+        err = proc.stderr.read() if proc.wait(timeout=10) is not None else ""
+        rest = "".join(_drain(queue, 5.0))
         gone = None
         while time.monotonic() - t0 < 5:
             if not any(_alive(p) for p in pids.values()):
