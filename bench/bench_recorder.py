@@ -10,7 +10,7 @@ measured first and subtracted).  After SIGINT the bag's message counts are
 compared with what was published.
 
 Also times the per-message work of the recorder callback in isolation
-(BagRecorder direct write vs appending to a list).
+(BagRecorder direct write vs appending to a list) and of one checkpoint.
 
     PYTHONPATH=src/formation_control python bench/bench_recorder.py [--rate 1000] [--duration 5]
 """
@@ -192,6 +192,10 @@ def callback_costs(n: int = 100_000) -> dict:
             write(ts_, r)
         flush = (time.perf_counter() - t0) / n
         t0 = time.perf_counter()
+        for _ in range(20):
+            bag.checkpoint()
+        checkpoint = (time.perf_counter() - t0) / 20
+        t0 = time.perf_counter()
         bag.close()
         close = time.perf_counter() - t0
     finally:
@@ -200,6 +204,7 @@ def callback_costs(n: int = 100_000) -> dict:
         "direct_us": direct * 1e6,
         "append_us": append * 1e6,
         "flush_us": flush * 1e6,
+        "checkpoint_s": checkpoint,
         "close_s": close,
     }
 
@@ -219,6 +224,7 @@ def main() -> None:
     print(
         f"callback work (no DDS): direct BagRecorder write {cb['direct_us']:.2f} us/msg; "
         f"list append {cb['append_us']:.2f} us/msg + later flush {cb['flush_us']:.2f} us/msg; "
+        f"checkpoint (flush + metadata.yaml, 20 topics) {cb['checkpoint_s'] * 1e3:.1f} ms; "
         f"close {cb['close_s'] * 1e3:.0f} ms for {100_000} msgs"
     )
     topics = contract_topics(args.topics)

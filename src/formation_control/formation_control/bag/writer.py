@@ -24,6 +24,8 @@ reserve.
 from __future__ import annotations
 
 import os
+import re
+import struct
 from collections.abc import Callable, Sequence
 from io import StringIO
 from pathlib import Path
@@ -56,6 +58,14 @@ FOREIGN_KEY = "foreign_publishers"
 def _jazzy(metadata_text: str) -> str:
     return metadata_text.replace("ros_distro: rosbags", f"ros_distro: {ROS_DISTRO}")
 
+
+#: an MCAP Message record's opcode, length, channel id, sequence, log and publish time
+_MESSAGE = struct.Struct("<BQHIQQ")
+_MESSAGE_OP = 0x05
+_MESSAGE_FIELDS = _MESSAGE.size - 9  # the fixed part of the record's body (after op + length)
+#: stands for the k-th number of metadata.yaml in its cached text (see _metadata_text)
+_SLOT = 3141592653589793 * 10**4
+_SLOTS = re.compile(r"\b3141592653589793(\d{4})\b")
 
 CHUNK_BYTES = 64 * 1024  # at most this much of a bag is lost to a SIGKILL (+ the tail)
 RESERVE_BYTES = 32 * 2**20  # free space kept on the bag's file system
@@ -126,6 +136,7 @@ class BagRecorder:
         self.refused = 0  # messages not written after the stop
         self._writers: dict[str, Callable[[int, bytes], None]] = {}
         self._mcap = getattr(self._writer.storage, "chunk", None) is not None
+        self._meta_template: tuple[tuple, str] | None = None  # see _metadata_text
         self.checkpoint()
 
     def add_topic(self, name: str, msgtype: str, qos: Qos | Sequence[Qos] | str | None = None):
@@ -153,20 +164,43 @@ class BagRecorder:
         return conn
 
     def writer_for(self, name: str) -> Callable[[int, bytes], None]:
-        """A fast ``write(timestamp_ns, raw)`` bound to one topic (the per-message path)."""
+        """A fast ``write(timestamp_ns, raw)`` bound to one topic (the per-message path).
+
+        MCAP: the Message record goes straight into rosbags' pending chunk with its
+        entry in the chunk's message index; the counts and time ranges rosbags keeps
+        are brought up to date when the chunk is written (:meth:`_seal_chunk`).
+        """
         conn = self.connections[name]
-        write = self._writer.write
         counts = self.counts
-        storage = self._writer.storage if self._mcap else None
+        if not self._mcap:
+            write = self._writer.write
+
+            def write_other(timestamp_ns: int, raw: bytes) -> None:
+                if self.stopped:
+                    self.refused += 1
+                    return
+                write(conn, timestamp_ns, raw)
+                counts[name] += 1
+
+            return write_other
+        storage = self._writer.storage
+        cid = conn.id
+        pack = _MESSAGE.pack
         limit = self.chunk_bytes
 
         def write_one(timestamp_ns: int, raw: bytes) -> None:
             if self.stopped:
                 self.refused += 1
                 return
-            write(conn, timestamp_ns, raw)
+            chunk = storage.chunk
+            bio = chunk.bio
+            offset = bio.tell()
+            size = len(raw)
+            bio.write(pack(_MESSAGE_OP, _MESSAGE_FIELDS + size, cid, 0, timestamp_ns, timestamp_ns))
+            bio.write(raw)
+            chunk.msgs[cid].append((timestamp_ns, offset))
             counts[name] += 1
-            if storage is not None and storage.chunk.bio.tell() > limit:
+            if offset + _MESSAGE.size + size > limit:
                 self._flush()
 
         return write_one
@@ -185,10 +219,8 @@ class BagRecorder:
             return
         try:
             if self._mcap:
-                storage = self._writer.storage
-                if storage.chunk.bio.tell():
-                    storage.close_chunk()
-                storage.bio.flush()
+                self._seal_chunk()
+                self._writer.storage.bio.flush()
             free = free_bytes(self.path)
         except OSError as exc:
             self.stopped = f"write error: {exc.strerror or exc}"
@@ -198,6 +230,29 @@ class BagRecorder:
                 f"free space on {self.path} fell to {free / 2**20:.1f} MiB, below the "
                 f"reserve of {self.reserve_bytes / 2**20:.1f} MiB"
             )
+
+    def _seal_chunk(self) -> None:
+        """Write the pending MCAP chunk (if any) after folding its messages into the
+        counts and time ranges of rosbags' writer and storage (what its ``write`` keeps)."""
+        w = self._writer
+        storage = w.storage
+        chunk = storage.chunk
+        if not chunk.bio.tell():
+            return
+        first, last = chunk.message_start_time, chunk.message_end_time
+        for cid, index in chunk.msgs.items():
+            if index:
+                storage.channel_stats[cid] += len(index)
+                w.counts[cid] += len(index)
+                first = min(first, min(index)[0])
+                last = max(last, max(index)[0])
+        chunk.message_start_time, chunk.message_end_time = first, last
+        if last >= first:  # the chunk holds messages
+            storage.message_start_time = min(storage.message_start_time, first)
+            storage.message_end_time = max(storage.message_end_time, last)
+            w.min_timestamp = min(w.min_timestamp, first)
+            w.max_timestamp = max(w.max_timestamp, last)
+        storage.close_chunk()
 
     def checkpoint(self) -> None:
         """Flush the pending messages and rewrite ``metadata.yaml`` with the counts so far.
@@ -216,20 +271,49 @@ class BagRecorder:
                 self.stopped = f"cannot write metadata.yaml: {exc.strerror or exc}"
 
     def _metadata_text(self, state: str) -> str:
-        """``metadata.yaml`` as rosbags' ``Writer.close`` writes it, for the messages so far."""
-        from rosbags.rosbag2.metadata import dump_qos_v8, dump_qos_v9
-        from rosbags.rosbag2.writer import ConnectionExtRosbag2
-        from ruamel.yaml import YAML
+        """``metadata.yaml`` as rosbags' ``Writer.close`` writes it, for the messages so far.
 
+        The YAML text is made once per set of topics and custom data, with slots for
+        the numbers (:data:`_SLOT`), which each call fills in: dumping the whole
+        document (every topic's QoS profiles) at every checkpoint costs far more
+        than the checkpoint's flush.
+        """
         w = self._writer
         count = sum(w.counts.values())
         start = w.min_timestamp if count else 0
         duration = max(0, w.max_timestamp - w.min_timestamp) if count else 0
-        dump_qos = dump_qos_v9 if w.version >= 9 else dump_qos_v8
-        name = w.storage.path.name
+        conns = self._bag_connections()
         custom = {**(w.custom_data or {}), "state": state}
         if self.stopped:
             custom["recording_stopped"] = self.stopped
+        key = (tuple(c.id for c in conns), tuple(sorted(custom.items())))
+        numbers = [duration, start, count] + [w.counts[c.id] for c in conns]
+        if self._meta_template is None or self._meta_template[0] != key:
+            slots = [_SLOT + k for k in range(len(numbers))]
+            text = self._metadata_dump(conns, custom, *slots[:3], slots[3:])
+            used = [int(m.group(1)) for m in _SLOTS.finditer(text)]
+            # each number is in the text where its slot is: duration, start and the
+            # count twice (the bag and its one file), every topic's count once
+            if sorted(used) != sorted([0, 0, 1, 1, 2, 2, *range(3, len(numbers))]):
+                return self._metadata_dump(conns, custom, duration, start, count, numbers[3:])
+            self._meta_template = (key, text)
+        text = self._meta_template[1]
+        return _SLOTS.sub(lambda m: str(numbers[int(m.group(1))]), text)
+
+    def _bag_connections(self) -> list:
+        from rosbags.rosbag2.writer import ConnectionExtRosbag2
+
+        return [c for c in self._writer.connections if isinstance(c.ext, ConnectionExtRosbag2)]
+
+    def _metadata_dump(
+        self, conns: list, custom: dict, duration: int, start: int, count: int, counts: list[int]
+    ) -> str:
+        from rosbags.rosbag2.metadata import dump_qos_v8, dump_qos_v9
+        from ruamel.yaml import YAML
+
+        w = self._writer
+        dump_qos = dump_qos_v9 if w.version >= 9 else dump_qos_v8
+        name = w.storage.path.name
         info = {
             "version": w.version,
             "storage_identifier": w.storage_plugin.name.lower(),
@@ -246,10 +330,9 @@ class BagRecorder:
                         "offered_qos_profiles": dump_qos(c.ext.offered_qos_profiles),
                         "type_description_hash": c.digest,
                     },
-                    "message_count": w.counts[c.id],
+                    "message_count": n,
                 }
-                for c in w.connections
-                if isinstance(c.ext, ConnectionExtRosbag2)
+                for c, n in zip(conns, counts, strict=True)
             ],
             "compression_format": "",
             "compression_mode": "",
@@ -290,6 +373,8 @@ class BagRecorder:
         # rosbags names itself as the distribution; the bag is a Jazzy bag (MCAP's
         # embedded metadata record and metadata.yaml alike)
         storage = getattr(self._writer, "storage", None)
+        if self._mcap:
+            self._seal_chunk()
         if storage is not None:
             close_storage = storage.close
             storage.close = lambda version, meta: close_storage(version, _jazzy(meta))
