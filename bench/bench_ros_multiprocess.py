@@ -7,11 +7,16 @@ without the recorder, and prints simulated time, wall time of the run (start of
 the children to the supervisor/recorder exit, i.e. without the analysis),
 real-time factor and control steps per second.
 
+``--per-process`` also prints each child's CPU time (utime + stime from
+``/proc/PID/stat``, polled every 0.2 s, start-up included), e.g. the recorder's
+share of a recorded run.
+
 ``--profile robot_1`` also runs that child under cProfile
 (``FORMATION_DEMO_PROFILE``, see ``tools/demo.py``) and prints its top functions.
 
     source scripts/env.sh
-    ROS_DOMAIN_ID=140 python bench/bench_ros_multiprocess.py [--duration 40] [--profile robot_1]
+    ROS_DOMAIN_ID=140 python bench/bench_ros_multiprocess.py [--duration 40] [--per-process]
+        [--profile robot_1]
 
 Each variant gets its own ``ROS_DOMAIN_ID`` (100..149) unless one is set, and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.
@@ -68,7 +73,11 @@ def run_variant(
         cmd += ["--rate", str(args.rate)]
     cmd += extra
     t0 = time.monotonic()
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=args.timeout)
+    if args.per_process:
+        proc, per_child = _run_polled(cmd, env, args.timeout)
+    else:
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=args.timeout)
+        per_child = {}
     total = time.monotonic() - t0
     m = FINISHED.search(proc.stdout)
     if proc.returncode != 0 or not m:
@@ -96,7 +105,77 @@ def run_variant(
         f"{steps / wall:8.1f} steps/s  CPU {cpu:6.1f} s = {1e3 * cpu / steps:5.2f} ms/step "
         f"(start-up included; total incl. start-up+analysis {total:.1f} s)"
     )
+    for name, seconds in sorted(per_child.items(), key=lambda kv: -kv[1]):
+        print(f"    {name:<20s} CPU {seconds:6.2f} s = {1e3 * seconds / steps:5.3f} ms/step")
     return row
+
+
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def _proc_table() -> dict[int, tuple[int, float]]:
+    """pid -> (parent pid, CPU seconds) of every process."""
+    table = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            table[int(entry)] = (int(fields[1]), (int(fields[11]) + int(fields[12])) / TICK)
+    return table
+
+
+def _child_name(pid: int) -> str:
+    """The demo's name of a child: the robot's namespace, else the executable."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            argv = [a.decode() for a in f.read().split(b"\0") if a]
+    except OSError:
+        return "?"
+    for a in argv:
+        if a.startswith("__ns:="):
+            return a[6:].strip("/")
+    exe = next((Path(a).name for a in argv if "formation_" in a), None)
+    return exe.replace("formation_", "") if exe else Path(argv[0]).name if argv else "?"
+
+
+def _run_polled(cmd: list[str], env: dict, timeout: float):
+    """Run ``cmd`` like ``subprocess.run`` while polling its descendants' CPU time; the
+    last figure seen of each (a child's CPU up to its last poll before it exits)."""
+    import threading
+
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen: dict[int, tuple[str, float]] = {}
+    done = threading.Event()
+
+    def poll() -> None:
+        while not done.is_set():
+            table = _proc_table()
+            family = {proc.pid}
+            for pid, (ppid, _) in sorted(table.items()):
+                if ppid in family:
+                    family.add(pid)
+            for pid in family - {proc.pid}:
+                if pid in table:
+                    name = _child_name(pid)  # "?" once it exited: keep the name it had
+                    if name == "?" and pid in seen:
+                        name = seen[pid][0]
+                    seen[pid] = (name, table[pid][1])
+            done.wait(0.2)
+
+    poller = threading.Thread(target=poll, daemon=True)
+    poller.start()
+    try:
+        stdout, stderr = proc.communicate(timeout=timeout)
+    finally:
+        done.set()
+        poller.join()
+    per_child: dict[str, float] = {}
+    for name, seconds in seen.values():
+        per_child[name] = per_child.get(name, 0.0) + seconds
+    return subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr), per_child
 
 
 def _scenario_rate(path: str | None) -> float:
@@ -113,6 +192,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rate", type=float, default=0.0)
     ap.add_argument("--duration", type=float, default=40.0)
     ap.add_argument("--only", choices=("record", "no-record"), default=None)
+    ap.add_argument("--per-process", action="store_true", help="print each child's CPU time")
     ap.add_argument(
         "--profile",
         default=os.environ.get("FORMATION_DEMO_PROFILE", ""),
