@@ -10,8 +10,14 @@ lockstep children, ``SCHED_BATCH``; nothing is computed.  It prints steps per
 second, i.e. the real-time factor at 1 kHz that the ROS plumbing alone allows
 on this machine, and the CPU it costs per step.
 
+``--listener`` adds one process that subscribes to every one of those topics
+like the recorder (raw, reliable, EventsExecutor) and does nothing with the
+messages: the robots' CPU with and without it is what one more reader of
+every per-step topic costs the publishers, and the listener's own CPU what
+taking the deliveries costs a reader.
+
     source scripts/env.sh
-    python bench/bench_lockstep_floor.py [--steps 10000] [--scenario FILE]
+    python bench/bench_lockstep_floor.py [--steps 10000] [--scenario FILE] [--listener]
 """
 
 from __future__ import annotations
@@ -101,7 +107,45 @@ t0 = time.perf_counter(); c0 = time.process_time()
 pub_odom.publish(msg(0))
 while not done[0]:
     ex.spin_once(timeout_sec=1.0)
-print(f"DONE {time.perf_counter() - t0:.4f}", flush=True)
+print(f"DONE {time.perf_counter() - t0:.4f} {time.process_time() - c0:.4f}", flush=True)
+time.sleep(1.0)
+"""
+
+LISTENER = r"""
+import sys, time
+from formation_control.nodes.common import use_fastdds_profile
+use_fastdds_profile()
+import rclpy
+from nav_msgs.msg import Odometry
+from rclpy.experimental import EventsExecutor
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from formation_control.core.scenario import load_scenario
+
+sc = load_scenario(sys.argv[1]); K = int(sys.argv[2])
+rclpy.init()
+node = rclpy.create_node("floor_listener")
+qos = QoSProfile(
+    depth=1000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE
+)
+topics = [f"/floor/odom_{i}" for i in range(sc.n_robots)]
+topics += [f"/floor/edge_{l}" for l in range(sc.graph.n_edges)]
+count = [0]
+def got(b):
+    count[0] += 1
+subs = [node.create_subscription(Odometry, t, got, qos, raw=True) for t in topics]
+ex = EventsExecutor(); ex.add_node(node)
+t0 = time.monotonic()
+while not all(s.get_publisher_count() for s in subs) and time.monotonic() - t0 < 30:
+    ex.spin_once(timeout_sec=0.01)
+time.sleep(1.0)
+for _ in range(50): ex.spin_once(timeout_sec=0.005)
+print("READY", flush=True)
+sys.stdin.readline()
+c0 = time.process_time()
+expected = len(topics) * (K + 1)
+while count[0] < expected:
+    ex.spin_once(timeout_sec=1.0)
+print(f"DONE {count[0]} {time.process_time() - c0:.4f}", flush=True)
 time.sleep(1.0)
 """
 
@@ -111,6 +155,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default=str(REPO / "config" / "paper_scenario.yaml"))
     ap.add_argument("--steps", type=int, default=10000)
     ap.add_argument("--no-batch", action="store_true", help="default scheduling policy")
+    ap.add_argument("--listener", action="store_true", help="one more reader of every topic")
     args = ap.parse_args(argv)
     from formation_control.core.scenario import load_scenario
 
@@ -134,6 +179,17 @@ def main(argv=None) -> int:
         )
         for i in range(sc.n_robots)
     ]
+    if args.listener:
+        kids.append(
+            subprocess.Popen(
+                [sys.executable, "-c", LISTENER, args.scenario, str(args.steps)],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                text=True,
+                env=env,
+                preexec_fn=batch,
+            )
+        )
     try:
         for p in kids:
             if p.stdout.readline().strip() != "READY":
@@ -143,7 +199,7 @@ def main(argv=None) -> int:
         for p in kids:
             p.stdin.write("go\n")
             p.stdin.flush()
-        walls = [float(p.stdout.readline().split()[1]) for p in kids]
+        done = [p.stdout.readline().split() for p in kids]
         for p in kids:
             p.wait(timeout=30)
         r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -151,8 +207,10 @@ def main(argv=None) -> int:
         for p in kids:
             if p.poll() is None:
                 p.kill()
-    wall = max(walls)
+    robots = done[: sc.n_robots]
+    wall = max(float(d[1]) for d in robots)
     cpu = (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
+    robots_cpu = sum(float(d[2]) for d in robots)  # each robot's own, from go to its end
     g = sc.graph
     n_msgs = sc.n_robots + g.n_edges  # writes per step
     deliveries = 2 * g.n_edges  # odom to the owning plant + edge to the other end
@@ -166,6 +224,15 @@ def main(argv=None) -> int:
         f"(RTF {args.steps / wall / sc.rate:.2f} at {sc.rate:g} Hz), "
         f"CPU {1e6 * cpu / args.steps:.0f} us per step (whole fleet, incl. shutdown)"
     )
+    print(f"  the robot processes: {1e6 * robots_cpu / args.steps:.0f} us per step")
+    if args.listener:
+        got, listener_cpu = int(done[-1][1]), float(done[-1][2])
+        per = got / args.steps
+        print(
+            f"  the listener: {got} messages ({per:.0f} per step), "
+            f"{1e6 * listener_cpu / args.steps:.0f} us per step = "
+            f"{1e6 * listener_cpu / max(got, 1):.1f} us per message"
+        )
     return 0
 
 
