@@ -231,6 +231,75 @@ def test_bag_metadata_is_jazzy_v9_with_qos(ts, tmp_path):
         assert "string data" in conn.msgdef.data
 
 
+def test_bag_recorder_checkpoints_and_chunks_hold_every_message(ts, tmp_path):
+    """Messages over many small chunks, log times out of order, a topic and custom data
+    added while recording: each checkpoint's metadata.yaml has the counts and times so
+    far, and the closed bag gives every message back (rosbags and the mcap library)."""
+    import random
+
+    import yaml
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Reader
+
+    from formation_control.bag.writer import BagRecorder
+
+    rng = random.Random(14)
+    path = tmp_path / "run"
+    bag = BagRecorder(path, typestore=ts, chunk_bytes=2048)
+    topics = ["/robot_1/odom", "/robot_1/control"]
+    for t in topics:
+        bag.add_topic(t, *contract_topic(t))
+    written: list[tuple[str, int, bytes]] = []
+
+    def write(n: int) -> None:
+        for _ in range(n):
+            topic = rng.choice(topics)
+            stamp = rng.randrange(10**9, 5 * 10**9)
+            raw = b"\x00\x01\x00\x00" + rng.randbytes(rng.randrange(8, 400))
+            bag.write(topic, stamp, raw)
+            written.append((topic, stamp, raw))
+
+    def metadata() -> dict:
+        return yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+
+    def expect(info: dict, state: str) -> None:
+        stamps = [s for _, s, _ in written]
+        assert info["message_count"] == len(written)
+        assert info["files"][0]["message_count"] == len(written)
+        assert info["starting_time"]["nanoseconds_since_epoch"] == min(stamps)
+        assert info["duration"]["nanoseconds"] == max(stamps) - min(stamps)
+        counts = {t["topic_metadata"]["name"]: t["message_count"] for t in info[
+            "topics_with_message_count"]}  # fmt: skip
+        assert counts == {t: sum(1 for w in written if w[0] == t) for t in topics}
+        assert info["custom_data"]["state"] == state
+
+    write(500)
+    bag.checkpoint()
+    expect(metadata(), "recording")
+    topics.append("/robot_1/estimates")
+    bag.add_topic(topics[-1], *contract_topic(topics[-1]))
+    bag.set_custom_data("note", "added a topic")
+    write(300)
+    bag.checkpoint()
+    info = metadata()
+    expect(info, "recording")
+    assert info["custom_data"]["note"] == "added a topic"
+    write(200)
+    bag.close()
+    expect(metadata(), "closed")
+
+    with Reader(path) as reader:
+        got = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()]
+    assert sorted(got) == sorted(written)
+    with open(path / "run.mcap", "rb") as f:
+        mcap = make_reader(f)
+        assert mcap.get_summary().statistics.message_count == len(written)
+        assert len(mcap.get_summary().chunk_indexes) > 20
+        in_order = [(ch.topic, m.log_time, m.data) for _, ch, m in mcap.iter_messages(
+            log_time_order=False)]  # fmt: skip
+    assert in_order == written
+
+
 def test_bag_recorder_refuses_existing_output(tmp_path):
     from formation_control.bag.writer import BagRecorder, RecorderError
 
