@@ -275,6 +275,27 @@ def test_watchdog_ends_a_lockstep_run_naming_the_killed_robot(fleet, tmp_path):
         assert f.wait(name, 30) == 1, name
 
 
+REAL_TIME_RUN = (14.0, 200.0)  # duration [s], rate [Hz] of the real-time restart tests
+
+
+def _killed_in_real_time(fleet, bag: Path, process: str, node: str, after: float):
+    """A real-time run of :data:`REAL_TIME_RUN` recorded into ``bag`` whose ``process`` is
+    SIGKILLed ``after`` s into it, named by the watchdog (node pattern ``node``) within
+    2 s; returns the fleet, the start's log time and the kill's time."""
+    duration, rate = REAL_TIME_RUN
+    f = fleet(mode="realtime", duration=duration, rate=rate, bag=bag)
+    f.start_all()
+    t0 = _started(f)
+    time.sleep(max(0.0, t0 + after - time.time()))
+    f.procs[process].kill()
+    killed = time.time()
+    named = f.supervisor_line(rf"watchdog: {node} \({process}\)", 10)
+    assert named is not None, f.log("supervisor")[-3000:]
+    assert named[0] - killed < 2.0, (named, killed)
+    assert "the others go on" in named[1]
+    return f, t0, killed
+
+
 def test_watchdog_in_real_time_and_a_restarted_robot_rejoins(fleet, tmp_path):
     from formation_control.bag.reader import read_run  # noqa: F401  (the bag is readable)
     from formation_control.core.scenario import load_scenario
@@ -282,17 +303,8 @@ def test_watchdog_in_real_time_and_a_restarted_robot_rejoins(fleet, tmp_path):
     from formation_control.tools.analyze import analyze
 
     bag = tmp_path / "bag"
-    duration, rate = 14.0, 200.0
-    f = fleet(mode="realtime", duration=duration, rate=rate, bag=bag)
-    f.start_all()
-    t0 = _started(f)
-    time.sleep(max(0.0, t0 + 5.0 - time.time()))
-    f.procs["robot_2"].kill()
-    killed = time.time()
-    named = f.supervisor_line(r"watchdog: /robot_2/\w+ \(robot_2\)", 10)
-    assert named is not None, f.log("supervisor")[-3000:]
-    assert named[0] - killed < 2.0, (named, killed)
-    assert "the others go on" in named[1]
+    duration, rate = REAL_TIME_RUN
+    f, t0, killed = _killed_in_real_time(fleet, bag, "robot_2", r"/robot_2/\w+", after=5.0)
     time.sleep(max(0.0, killed + 2.0 - time.time()))
     f.start("robot_2")
     assert f.supervisor_line(r"robot_2 rejoins at t = ", 30) is not None, f.log("supervisor")
@@ -324,15 +336,8 @@ def test_a_restarted_exosystem_rejoins_a_real_time_run_on_the_run_time(fleet, tm
     from formation_control.core.simulation import simulate
 
     bag = tmp_path / "bag"
-    duration, rate = 14.0, 200.0
-    f = fleet(mode="realtime", duration=duration, rate=rate, bag=bag)
-    f.start_all()
-    t0 = _started(f)
-    time.sleep(max(0.0, t0 + 2.0 - time.time()))
-    f.procs["exosystem"].kill()
-    killed = time.time()
-    named = f.supervisor_line(r"watchdog: /formation_exosystem \(exosystem\)", 10)
-    assert named is not None and named[0] - killed < 2.0, f.log("supervisor")[-3000:]
+    duration, rate = REAL_TIME_RUN
+    f, _, _ = _killed_in_real_time(fleet, bag, "exosystem", "/formation_exosystem", after=2.0)
     f.start("exosystem")
     got = f.supervisor_line(r"exosystem rejoins at t = ", 30)
     assert got is not None, f.log("supervisor")[-3000:]
