@@ -277,18 +277,17 @@ def _line_queue(stream) -> Queue:
     return queue
 
 
-def _drain(queue: Queue, timeout: float) -> list[str]:
-    """The lines left in ``queue`` up to the stream's end, waiting at most ``timeout`` s."""
-    out, end = [], time.monotonic() + timeout
-    while (left := end - time.monotonic()) > 0:
+def _lines(queue: Queue, deadline: float):
+    """The lines of ``queue`` (from :func:`_line_queue`) until the stream ends or the
+    ``time.monotonic()`` ``deadline`` passes."""
+    while (left := deadline - time.monotonic()) > 0:
         try:
             line = queue.get(timeout=left)
         except Empty:
-            break
+            return
         if not line:
-            break
-        out.append(line)
-    return out
+            return
+        yield line
 
 
 def _interrupt_midrun(sig: int, tmp_path: Path, libexec: str | None = None):
@@ -308,19 +307,14 @@ def _interrupt_midrun(sig: int, tmp_path: Path, libexec: str | None = None):
         # wait until sim time advances (a progress line with t > 1 s); lines come through a
         # queue so that a demo that prints nothing more cannot hold the test past the deadline
         queue = _line_queue(proc.stdout)
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                line = queue.get(timeout=left)
-            except Empty:
-                break
-            if not line:
-                break
+        for line in _lines(queue, deadline):
             lines.append(line)
             m = re.search(r"\[demo\] t=([0-9.]+)/", line)
             if m and float(m.group(1)) > 1.0:
                 break
         else:
-            raise AssertionError("no progress line with t > 1 s within 120 s:\n" + "".join(lines))
+            got = "".join(lines)
+            raise AssertionError(f"no progress line with t > 1 s (output ended, or 120 s):\n{got}")
         pids = _pids_from_output("".join(lines))
         assert len(pids) >= 4, (
             "".join(lines) + proc.stderr.read() if proc.poll() is not None else "".join(lines)
@@ -329,7 +323,7 @@ def _interrupt_midrun(sig: int, tmp_path: Path, libexec: str | None = None):
         proc.send_signal(sig)
         t0 = time.monotonic()
         err = proc.stderr.read() if proc.wait(timeout=10) is not None else ""
-        rest = "".join(_drain(queue, 5.0))
+        rest = "".join(_lines(queue, time.monotonic() + 5.0))
         gone = None
         while time.monotonic() - t0 < 5:
             if not any(_alive(p) for p in pids.values()):
@@ -341,6 +335,34 @@ def _interrupt_midrun(sig: int, tmp_path: Path, libexec: str | None = None):
             proc.kill()
             proc.wait()
     return proc, out, pids, gone, "".join(lines) + rest, err
+
+
+@needs_nodes
+def test_sigint_during_the_analysis_stops_it_at_once(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        _demo_cmd() + ["--duration", "1", "--out", str(out)],
+        env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
+        text=True,
+    )  # fmt: skip
+    try:
+        lines = []
+        for line in _lines(_line_queue(proc.stdout), time.monotonic() + 120):
+            lines.append(line)
+            if line.startswith("[demo] analyzing"):
+                break
+        else:
+            raise AssertionError("no analysis started:\n" + "".join(lines))
+        proc.send_signal(signal.SIGINT)
+        t0 = time.monotonic()
+        assert proc.wait(timeout=10) == 130, proc.stderr.read()
+        assert time.monotonic() - t0 < 2.0
+        assert "Traceback" not in proc.stderr.read()
+        assert (out / "bag" / "metadata.yaml").is_file()  # the bag stays for formation_analyze
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 @needs_nodes

@@ -26,7 +26,8 @@ supervisor announces (the schedule's ``start_time``, latched: the listener may
 discover the run late), or, with the supervisor on another host, from the first
 ``/clock`` the listener gets.  When the supervisor and the recorder have exited, the rest
 is stopped and the analysis (:func:`formation_control.tools.analyze.analyze`)
-writes ``DIR/{timeseries.csv, metrics.json, figure2.png, paths.png}``.
+writes ``DIR/{timeseries.csv, metrics.json, figure2.png, paths.png}``; a Ctrl-C
+during the analysis stops it at once (the bag stays for ``formation_analyze``).
 
 On several hosts, each host runs ``formation_demo --only <its processes>
 --discovery subnet`` with the same other arguments
@@ -80,12 +81,19 @@ RECORDER_TIMEOUT = 30.0  # s the recorder may keep running after the supervisor 
 # ------------------------------------------------------------------ run
 class _Signals:
     """SIGINT/SIGTERM: noted, and forwarded at once to the children (``on_stop``), so they
-    stop while the demo is still busy (starting a child, creating its listener)."""
+    stop while the demo is still busy (starting a child, creating its listener); once the
+    children are gone (:meth:`interrupting`), noted and raised as ``KeyboardInterrupt``,
+    so that the analysis stops at once."""
 
     def __init__(self, on_stop=None):
         self.received: int | None = None
         self.on_stop = on_stop
+        self.interrupt = False
         self._old = {}
+
+    def interrupting(self) -> None:
+        """From now on a signal interrupts this process: nothing is left to forward it to."""
+        self.interrupt = True
 
     def install(self) -> None:
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -94,8 +102,10 @@ class _Signals:
     def _handler(self, signum, frame) -> None:
         if self.received is None:
             self.received = signum
-            if self.on_stop is not None:
+            if self.on_stop is not None and not self.interrupt:
                 self.on_stop()
+        if self.interrupt:
+            raise KeyboardInterrupt
 
     def restore(self) -> None:
         for sig, old in self._old.items():
@@ -303,8 +313,11 @@ def run(args, scenario) -> int:
     if args.only is not None and "recorder" not in args.only:
         _say("[demo] the recorder runs on another host: no analysis here")
         return 0
+    sigs.interrupting()
     try:
         return _analyze(args, scenario, sigs)
+    except KeyboardInterrupt:
+        return 128 + (sigs.received or signal.SIGINT)
     finally:
         sigs.restore()
 
@@ -321,8 +334,6 @@ def _analyze(args, scenario, sigs) -> int:
         raise DemoError(f"analysis unavailable: {exc}") from None
     try:
         result = analyze(bag, args.out, scenario)
-    except KeyboardInterrupt:
-        return 130
     except Exception as exc:  # one line, the bag stays for formation_analyze
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise DemoError(f"analysis of {bag} failed: {type(exc).__name__}: {first}") from None
