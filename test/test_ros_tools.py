@@ -359,8 +359,14 @@ def _ros2_run_graph(tmp_path: Path, env: dict, trial: int) -> list[tuple[str, su
 
 
 def _stop_and_check(group: list[tuple[str, subprocess.Popen]], logs: list[Path]) -> list[str]:
-    """SIGINT every process group; each must exit 0 within 2 s.  Returns the failures."""
+    """SIGINT every process group; each must exit 0 within 2 s.  Returns the failures.
+
+    A group in which none of our processes runs any more when the signal is sent (our
+    executable ended with the run, its ``ros2`` CLI is still tearing down) is the CLI's
+    business: Python ends a process that gets SIGINT after its main code returned by
+    that signal (exit -2), so its exit status is not judged, only the logs are."""
     failures = []
+    gone = {name for name, p in group if not _ours_in_group(p.pid)}
     for _name, p in group:
         try:
             os.killpg(p.pid, signal.SIGINT)
@@ -374,7 +380,7 @@ def _stop_and_check(group: list[tuple[str, subprocess.Popen]], logs: list[Path])
             failures.append(f"{name}: still running 2 s after SIGINT")
             _kill_group(p)
             continue
-        if rc != 0:
+        if rc != 0 and name not in gone:
             failures.append(f"{name}: exit {rc}")
     for path in logs:
         for line in path.read_text(errors="replace").splitlines():
