@@ -89,7 +89,7 @@ class _Signals:
         self.received: int | None = None
         self.on_stop = on_stop
         self.interrupt = False
-        self._old = {}
+        self._old: dict[int, object] = {}
 
     def interrupting(self) -> None:
         """From now on a signal interrupts this process: nothing is left to forward it to."""
@@ -107,9 +107,11 @@ class _Signals:
         if self.interrupt:
             raise KeyboardInterrupt
 
-    def restore(self) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
+    def finish(self) -> None:
+        """The demo is ending: from now on a signal changes nothing (Python's default
+        handler would end the process by that signal in the middle of its exit)."""
+        for sig in self._old:
+            signal.signal(sig, signal.SIG_IGN)
 
 
 def _children(args, scenario) -> list[Child]:
@@ -319,7 +321,7 @@ def run(args, scenario) -> int:
     except KeyboardInterrupt:
         return 128 + (sigs.received or signal.SIGINT)
     finally:
-        sigs.restore()
+        sigs.finish()
 
 
 def _analyze(args, scenario, sigs) -> int:
