@@ -358,15 +358,18 @@ def _ros2_run_graph(tmp_path: Path, env: dict, trial: int) -> list[tuple[str, su
     ]
 
 
-def _stop_and_check(group: list[tuple[str, subprocess.Popen]], logs: list[Path]) -> list[str]:
+def _stop_and_check(
+    group: list[tuple[str, subprocess.Popen]], logs: list[Path], ros2_run: bool = False
+) -> list[str]:
     """SIGINT every process group; each must exit 0 within 2 s.  Returns the failures.
 
-    A group in which none of our processes runs any more when the signal is sent (our
-    executable ended with the run, its ``ros2`` CLI is still tearing down) is the CLI's
-    business: Python ends a process that gets SIGINT after its main code returned by
-    that signal (exit -2), so its exit status is not judged, only the logs are."""
+    ``ros2_run``: each group is a ``ros2 run`` CLI with our executable as its child.  The
+    CLI waits for the child catching ``KeyboardInterrupt`` and returns the child's
+    status (a child ended by SIGINT gives 254); exit -2 is the CLI itself ended by the
+    signal outside that wait (our executable ended with the run and the CLI was tearing
+    down: Python ends by SIGINT when ``KeyboardInterrupt`` ends it), the CLI's business;
+    the logs are still judged."""
     failures = []
-    gone = {name for name, p in group if not _ours_in_group(p.pid)}
     for _name, p in group:
         try:
             os.killpg(p.pid, signal.SIGINT)
@@ -380,7 +383,7 @@ def _stop_and_check(group: list[tuple[str, subprocess.Popen]], logs: list[Path])
             failures.append(f"{name}: still running 2 s after SIGINT")
             _kill_group(p)
             continue
-        if rc != 0 and name not in gone:
+        if rc != 0 and not (ros2_run and rc == -signal.SIGINT):
             failures.append(f"{name}: exit {rc}")
     for path in logs:
         for line in path.read_text(errors="replace").splitlines():
@@ -466,7 +469,7 @@ def test_sigint_at_random_moments_stops_everything_cleanly(tmp_path):
             assert not bad, (trial, kind, bad)
             continue
         stopped += 1
-        got = _stop_and_check(group, logs)
+        got = _stop_and_check(group, logs, ros2_run=kind == "run")
         if kind == "demo":
             # the demo reports 130 on SIGINT; its children must all have stopped cleanly
             got = [f for f in got if f != "demo: exit 130"]
