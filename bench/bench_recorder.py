@@ -28,7 +28,6 @@ import time
 from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "formation_control"
-TICK = os.sysconf("SC_CLK_TCK")
 
 PUBLISHER = r"""
 import sys, time, rclpy
@@ -82,8 +81,9 @@ time.sleep(1.0)
 
 
 def cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICK  # utime + stime
+    from formation_control.tools.process_group import process_cpu_seconds
+
+    return process_cpu_seconds(pid)
 
 
 def contract_topics(n: int) -> list[str]:

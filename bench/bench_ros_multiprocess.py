@@ -123,20 +123,19 @@ def run_variant(
     return row
 
 
-TICK = os.sysconf("SC_CLK_TCK")
-
-
 def _proc_table() -> dict[int, tuple[int, float]]:
     """pid -> (parent pid, CPU seconds) of every process."""
+    from formation_control.tools.process_group import process_stat
+
+    tick = os.sysconf("SC_CLK_TCK")
     table = {}
     for entry in os.listdir("/proc"):
         if entry.isdigit():
             try:
-                with open(f"/proc/{entry}/stat") as f:
-                    fields = f.read().rsplit(")", 1)[1].split()
+                fields = process_stat(int(entry))
             except OSError:
                 continue
-            table[int(entry)] = (int(fields[1]), (int(fields[11]) + int(fields[12])) / TICK)
+            table[int(entry)] = (int(fields[1]), (int(fields[11]) + int(fields[12])) / tick)
     return table
 
 

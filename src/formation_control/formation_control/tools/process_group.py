@@ -31,6 +31,20 @@ RECORDER_GRACE = 10.0
 READY_WAIT = 1.0
 
 
+def process_stat(pid: int) -> list[str]:
+    """The fields of ``/proc/<pid>/stat`` after the command name (``[0]`` is the state,
+    ``[1]`` the parent pid, ``[11]``/``[12]`` utime/stime in clock ticks); ``OSError``
+    where the process is gone."""
+    with open(f"/proc/{pid}/stat", encoding="ascii", errors="replace") as fh:
+        return fh.read().rsplit(")", 1)[1].split()
+
+
+def process_cpu_seconds(pid: int) -> float:
+    """User + system CPU time process ``pid`` has used so far [s] (Linux ``/proc``)."""
+    fields = process_stat(pid)
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def stop_handlers_installed(pid: int) -> bool:
     """Whether process ``pid`` catches SIGTERM (Linux ``/proc``; ``True`` where unknown).
 
@@ -170,16 +184,10 @@ class ProcessGroup:
     def cpu_seconds(self) -> float | None:
         """CPU time (user + system) the running children have used so far (Linux ``/proc``;
         ``None`` where it cannot be read)."""
-        total = 0.0
-        tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
-        for c in self.alive():
-            try:
-                with open(f"/proc/{c.pid}/stat", encoding="ascii") as fh:
-                    fields = fh.read().rsplit(")", 1)[1].split()
-            except (OSError, IndexError):
-                return None
-            total += (int(fields[11]) + int(fields[12])) / tick  # utime, stime
-        return total
+        try:
+            return sum(process_cpu_seconds(c.pid) for c in self.alive())
+        except (OSError, IndexError, ValueError):
+            return None
 
     def interrupt(self, children: list[Child] | None = None, force: bool = False) -> bool:
         """SIGINT, once, to ``children`` (default: all) still running; returns at once.
