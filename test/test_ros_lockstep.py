@@ -124,6 +124,17 @@ def test_lockstep_equals_simulate_sampled(run):
 
 
 # ---------------------------------------------------------------- (b) graph check
+def test_the_nodes_of_one_process_share_the_start_instant(run):
+    """Every node of a process times its steps from the start's first arrival in the
+    process (a plant whose start callback ran after its controller's would see the
+    controller's data that much older in real time)."""
+    _, nodes, _, ok = run
+    assert ok
+    started = [n for n in nodes.values() if getattr(n, "_started", False)]
+    assert len(started) >= 9, sorted(nodes)  # 4 plants, 4 controllers, the exosystem
+    assert len({n._start_mono for n in started}) == 1
+
+
 def test_controller_subscriptions_from_live_graph(run):
     import rclpy
 

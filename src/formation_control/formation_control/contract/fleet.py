@@ -11,7 +11,8 @@
   ``start_time`` 0: the fleet's configuration, to check and match against) and
   again, with ``start_time`` set, when every node is ready: the one event every
   node starts on.  Real time is counted by each node from the moment it
-  received it (its own monotonic clock), not from the hosts' wall clocks;
+  received it (its own monotonic clock; the first arrival among the nodes of its
+  process), not from the hosts' wall clocks;
   ``start_time`` is the supervisor's system time then, against which a node
   measures and reports its clock offset (plus the start's delivery delay).
 * ``/robot_i/checkpoint`` (:class:`Checkpoint`, latched): robot i's plant state

@@ -61,6 +61,11 @@ from .params import declare
 #: this process's instance in the fleet's status reports (a restart is a new one)
 INSTANCE = uuid.uuid4().hex[:12]
 WAIT_LOG_PERIOD = 3.0  # s between "waiting for ..." lines before the start
+#: the start's first arrival in this process (monotonic, system time) by the run's
+#: ``start_time``: every node of a process times its steps from it.  A node's own
+#: start callback can run well after its process-mates' (one executor thread), and a
+#: plant and a controller on different step 0s see each other's data that much older.
+_STARTS: dict[float, tuple[float, float]] = {}
 
 
 def fleet_mismatch(sc: Scenario, sch: Schedule) -> str | None:
@@ -245,10 +250,11 @@ class FormationNode(Node):
 
     def _on_start(self, start_time: float) -> None:
         """The schedule came with its ``start_time``: the run's step 0 is now."""
-        self._started, self._start_mono = True, time.monotonic()
+        mono, wall = _STARTS.setdefault(start_time, (time.monotonic(), time.time()))
+        self._started, self._start_mono = True, mono
         # a start given before this node was ready was given without it: it joins late
         self._rejoining = self.FLEET and not self.ready
-        offset = time.time() - start_time
+        offset = wall - start_time
         if not self._rejoining:
             log = self.get_logger().warning if abs(offset) > CLOCK_OFFSET_WARN else None
             (log or self.get_logger().info)(
