@@ -107,6 +107,87 @@ def test_publisher_node_from_the_contract():
     assert node_path("x", "/") == node_path("x", "") == "/x"
 
 
+def test_the_timer_reads_endpoints_when_a_count_changes_and_all_of_them_every_full_sweep():
+    """The guard's timer (no DDS: a stand-in node with a graph of its own) reads a
+    topic's endpoints when its publisher count changes; a publisher replaced by a
+    rogue within one tick keeps the count and is named at the next full sweep."""
+    from types import SimpleNamespace
+
+    from formation_control.core.scenario import load_scenario
+    from formation_control.nodes.guard import FULL_EVERY, PublisherGuard
+
+    def endpoint(name, ns, gid):
+        return SimpleNamespace(node_name=name, node_namespace=ns, endpoint_gid=[gid])
+
+    class Graph:
+        def __init__(self):
+            self.publishers = {"/robot_1/control": [endpoint("controller", "/robot_1", 1)]}
+            self.reads, self.warnings = [], []
+
+        def create_timer(self, *args, **kwargs):
+            return SimpleNamespace(cancel=lambda: None, is_canceled=lambda: True, reset=None)
+
+        def count_publishers(self, topic):
+            return len(self.publishers.get(topic, []))
+
+        def get_publishers_info_by_topic(self, topic):
+            self.reads.append(topic)
+            return list(self.publishers.get(topic, []))
+
+        def get_logger(self):
+            return SimpleNamespace(warning=self.warnings.append)
+
+    graph = Graph()
+    guard = PublisherGuard(graph, load_scenario(SCENARIO))
+    guard.watch(["/robot_1/control"])
+    guard._tick()  # first look: endpoints read, the owner known
+    assert graph.reads == ["/robot_1/control"] and guard.foreign == 0
+    guard._tick()  # nothing changed: the count only
+    assert len(graph.reads) == 1
+    graph.publishers["/robot_1/control"].append(endpoint("rogue", "/", 2))
+    guard._tick()  # one more publisher: named at once
+    assert guard.foreign == 1 and "node /rogue" in graph.warnings[-1]
+    # the owner replaced by another rogue (the count stays): named at the full sweep
+    graph.publishers["/robot_1/control"][0] = endpoint("rogue2", "/", 3)
+    while guard._ticks % FULL_EVERY != FULL_EVERY - 1:
+        guard._tick()
+        assert guard.foreign == 1
+    guard._tick()
+    assert guard.foreign == 2 and "node /rogue2" in graph.warnings[-1]
+    # a subscribed topic is checked by its matched event, not polled
+    graph.reads.clear()
+    graph.counted = []
+    graph.count_publishers = lambda topic: graph.counted.append(topic) or 1
+    assert guard.subscription_events("/robot_1/odom") is not None
+    for _ in range(FULL_EVERY):
+        guard._tick()
+    assert set(graph.counted) | set(graph.reads) == {"/robot_1/control"}
+
+
+def test_the_timer_looks_at_a_budget_of_topics_per_tick_in_turn(monkeypatch):
+    from types import SimpleNamespace
+
+    import formation_control.nodes.guard as guard_module
+    from formation_control.core.scenario import load_scenario
+
+    monkeypatch.setattr(guard_module, "BUDGET", 5)
+    looked = []
+    node = SimpleNamespace(
+        create_timer=lambda *a, **k: SimpleNamespace(cancel=lambda: None),
+        count_publishers=lambda topic: looked.append(topic) or 0,
+        get_publishers_info_by_topic=lambda topic: [],
+    )
+    guard = guard_module.PublisherGuard(node, load_scenario(SCENARIO))
+    topics = [f"/robot_{i}/{t}" for i in range(1, 5) for t in ("odom", "control", "disturbance")]
+    topics += [f"/formation/edge_{l}" for l in range(1, 7)]  # 18 topics
+    guard.watch(topics)
+    guard._tick()
+    assert looked == topics[:5]  # the budget, in order
+    for _ in range(3):
+        guard._tick()
+    assert looked == topics + topics[:2]  # in turn: every topic once in 4 ticks, then again
+
+
 # ------------------------------------------------------------ rogue: in process
 class Rogue:
     """An rclpy node publishing one value on an edge and a disturbance topic, sweeping

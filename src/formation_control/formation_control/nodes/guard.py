@@ -4,11 +4,18 @@ The topic contract names the one node that publishes each topic of a run
 (:func:`formation_control.contract.topics.publisher_node`).  A
 :class:`PublisherGuard` compares it with the ROS graph
 (``get_publishers_info_by_topic``) whenever one of the node's subscriptions is
-matched with a publisher (the subscription's ``matched`` event) and on a
-steady 0.5 s timer (the topics a node watches without subscribing: the
-supervisor watches every per-step topic of the run); while an endpoint's node
-name has not reached the graph yet (it travels apart from the endpoint), every
-50 ms.  Each foreign endpoint is
+matched with a publisher (the subscription's ``matched`` event), and on a
+steady 0.5 s timer for the topics a node watches without such an event (the
+supervisor watches every per-step topic of the run; ``/clock``, subscribed by
+rclpy itself); while an endpoint's node name has not reached the graph yet (it
+travels apart from the endpoint), that topic every 50 ms.  The timer looks at
+up to :data:`BUDGET` topics per tick, in turn, at each one's publisher count
+(``count_publishers``, no endpoint list), and reads a topic's endpoints only
+when its count changed since they were last read, or every :data:`FULL_EVERY`
+ticks (a publisher replaced by another within one tick keeps the count).
+Graph queries cost in proportion to the graph (rmw's graph cache walks every
+writer), so a guard that read every topic twice a second grew with the square
+of the fleet.  Each foreign endpoint is
 logged once, with its node and topic, and counted (``foreign``, printed at
 shutdown).  Foreign is
 
@@ -36,9 +43,19 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from formation_control.contract.topics import node_path, publisher_node
 from formation_control.core.scenario import Scenario
 
-__all__ = ["PublisherGuard", "ForeignPublisher", "CHECK_PERIOD", "UNNAMED_GRACE", "RETRY_PERIOD"]
+__all__ = [
+    "PublisherGuard",
+    "ForeignPublisher",
+    "CHECK_PERIOD",
+    "FULL_EVERY",
+    "BUDGET",
+    "UNNAMED_GRACE",
+    "RETRY_PERIOD",
+]
 
 CHECK_PERIOD = 0.5  # s, steady clock
+FULL_EVERY = 10  # timer ticks between two reads of every watched topic's endpoints
+BUDGET = 32  # topics looked at per timer tick, in turn
 UNNAMED_GRACE = 2.0  # s an endpoint may stay without a node name before it is reported
 RETRY_PERIOD = 0.05  # s between checks while an endpoint's node name is not in the graph yet
 _UNKNOWN = "_NODE_NAME_UNKNOWN_"
@@ -72,8 +89,12 @@ class PublisherGuard:
         self.known: set[tuple[str, bytes]] = set()  # (topic, gid) judged already
         self.unnamed: dict[tuple[str, bytes], float] = {}  # first seen without a name
         self.found: list[ForeignPublisher] = []
+        self.counts: dict[str, int] = {}  # topic -> publishers when its endpoints were read
+        self.evented: set[str] = set()  # topics whose subscription's matched event checks them
+        self._ticks = 0
+        self._turn = 0  # where the timer's next look starts, among the polled topics
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.timer = node.create_timer(period, self.check, clock=steady)
+        self.timer = node.create_timer(period, self._tick, clock=steady)
         # while an endpoint waits for its node name: a check every RETRY_PERIOD
         self.retry = node.create_timer(RETRY_PERIOD, self._retry, clock=steady)
         self.retry.cancel()
@@ -96,16 +117,42 @@ class PublisherGuard:
         self.watch([topic])
         if topic not in self.expected:
             return None
+        self.evented.add(topic)
         return SubscriptionEventCallbacks(matched=lambda _status: self.check_topic(topic))
 
     def _retry(self) -> None:
-        self.check()
+        # only the topics with an endpoint still waiting for its node name: every graph
+        # query costs in proportion to the graph, and this runs every RETRY_PERIOD
+        for topic in dict.fromkeys(topic for topic, _ in self.unnamed):
+            self.check_topic(topic)
         if not self.unnamed:
             self.retry.cancel()
 
     def check(self) -> None:
+        """Read the endpoints of every watched topic."""
         for topic in self.expected:
             self.check_topic(topic)
+
+    def _tick(self) -> None:
+        self._ticks += 1
+        polled = [t for t in self.expected if t not in self.evented]
+        if not polled:
+            return
+        n = len(polled)
+        first = self._turn % n
+        self._turn = first + min(n, BUDGET)
+        full = self._ticks % FULL_EVERY == 0
+        for j in range(first, self._turn):
+            topic = polled[j % n]
+            if full:
+                self.check_topic(topic)
+                continue
+            try:
+                count = self.node.count_publishers(topic)
+            except Exception:  # the context is shutting down
+                return
+            if count != self.counts.get(topic):
+                self.check_topic(topic)
 
     def check_topic(self, topic: str) -> None:
         owner = self.expected[topic]
@@ -113,6 +160,7 @@ class PublisherGuard:
             infos = self.node.get_publishers_info_by_topic(topic)
         except Exception:  # the context is shutting down
             return
+        self.counts[topic] = len(infos)
         for info in infos:
             gid = bytes(info.endpoint_gid)
             key = (topic, gid)
