@@ -215,10 +215,8 @@ def test_lockstep_full_duration(lockstep_run, tmp_path):
 
 
 # --------------------------------------------------------------------------- (b) bag counts
-@needs_nodes
-def test_bag_counts_match_published(lockstep_run):
-    out, proc = lockstep_run
-    assert proc.returncode == 0, _fail_msg(proc, out)
+def _assert_bag_counts(out: Path) -> None:
+    """The bag holds what the recorder received, one message per step k = 0..K per topic."""
     from formation_control.bag.reader import read_run
     from formation_control.core.scenario import load_scenario
 
@@ -247,6 +245,28 @@ def test_bag_counts_match_published(lockstep_run):
     assert len(phases) == len(set(phases)), phases
     # /clock: lockstep publishes the slowest robot's progress (seen at the log rate)
     assert counts.get("/clock", 0) >= 1, counts.get("/clock")
+
+
+@needs_nodes
+def test_bag_counts_match_published(lockstep_run):
+    out, proc = lockstep_run
+    assert proc.returncode == 0, _fail_msg(proc, out)
+    _assert_bag_counts(out)
+
+
+@needs_nodes
+def test_several_robots_per_process_change_nothing_in_the_run(ros_env, tmp_path):
+    """--robots-per-process 3: processes robot_1+robot_2+robot_3 and robot_4 (a group and
+    a single robot), the same topics, the same bag counts, the same run as the reference."""
+    out = tmp_path / "run"
+    proc = run_demo("--duration", SHORT, "--robots-per-process", 3, "--out", out)
+    assert proc.returncode == 0, _fail_msg(proc, out)
+    started = _pids_from_output(proc.stdout)
+    robots = sorted(n for n in started if n.startswith("robot_"))
+    assert robots == ["robot_1+robot_2+robot_3", "robot_4"], started
+    _assert_bag_counts(out)
+    _reference(SHORT, tmp_path / "ref")
+    assert_csv_close(out / "timeseries.csv", tmp_path / "ref" / "timeseries.csv")
 
 
 # --------------------------------------------------------------------------- (c) signals
@@ -491,8 +511,18 @@ def test_missing_executable_is_one_line(tmp_path, stand_ins):
         (["--rate", "-10"], "rate"),
         (["--rate", "nan"], "rate"),
         (["--duration", "-1"], "duration"),
+        (["--robots-per-process", "0"], "robots-per-process"),
+        (["--robots-per-process", "two"], "robots-per-process"),
     ],
-    ids=["missing-scenario", "bad-mode", "negative-rate", "nan-rate", "negative-duration"],
+    ids=[
+        "missing-scenario",
+        "bad-mode",
+        "negative-rate",
+        "nan-rate",
+        "negative-duration",
+        "zero-robots-per-process",
+        "word-robots-per-process",
+    ],
 )
 def test_bad_input(args, word, tmp_path):
     proc = run_demo(*args, "--out", tmp_path / "run", timeout=60)

@@ -10,6 +10,8 @@ import pytest
 from formation_control.contract.processes import (
     awaited,
     discovery_environment,
+    robot_groups,
+    ros_arguments,
     run_processes,
     select_processes,
 )
@@ -61,6 +63,34 @@ def test_a_bad_selection_is_one_line(only, message):
 def test_the_recorder_is_not_in_a_run_without_a_bag():
     with pytest.raises(ValueError, match="no process 'recorder'"):
         select_processes(_run(bag=None), "recorder")
+
+
+def test_robots_grouped_per_process_keep_their_namespaces_in_the_nodes():
+    assert robot_groups(ROBOTS, 1) == [[r] for r in ROBOTS]
+    assert robot_groups(ROBOTS, 3) == [ROBOTS[:3], ROBOTS[3:]]
+    assert robot_groups(ROBOTS, 9) == [ROBOTS]
+    procs = run_processes(SC, ROBOTS, robots_per_process=3)
+    robots = [p for p in procs if p.executable == "formation_robot"]
+    assert [p.name for p in robots] == ["robot_1+robot_2+robot_3", "robot_4"]
+    group, single = robots
+    # a group runs in the root namespace (each node gets its robot's), a single robot in its own
+    assert group.namespace == "" and group.parameters["robots"] == "robot_1,robot_2,robot_3"
+    assert "robot_id" not in group.parameters
+    assert single.namespace == "/robot_4" and single.parameters["robot_id"] == "robot_4"
+    assert "-p" in ros_arguments(group) and "robots:=robot_1,robot_2,robot_3" in ros_arguments(
+        group
+    )
+    assert "-r" not in ros_arguments(group)
+    # every other process and every other parameter as with one robot per process
+    others = [p for p in procs if p.executable != "formation_robot"]
+    assert others == [p for p in _run(bag=None) if p.executable != "formation_robot"]
+    assert select_processes(procs, "robot_4,robot_1+robot_2+robot_3") == robots
+
+
+@pytest.mark.parametrize("k", [0, -1, 1.5, True])
+def test_robots_per_process_below_one_or_not_an_integer_is_refused(k):
+    with pytest.raises(ValueError, match="robots per process must be"):
+        run_processes(SC, ROBOTS, robots_per_process=k)
 
 
 def test_discovery_choices():

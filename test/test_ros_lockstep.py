@@ -248,6 +248,15 @@ def test_malformed_messages_dropped(run):
             ],
             "mode",
         ),
+        (
+            ["-r", "__ns:=/robot_1", "-p", "robots:=robot_1,robot_2"],
+            "namespace '/robot_1'",
+        ),
+        (["-p", "robots:=robot_1,robot_1"], "'robot_1' twice"),
+        (
+            ["-p", "robots:=robot_1,robot_9", "-p", "scenario:=config/paper_scenario.yaml"],
+            "robot_9",
+        ),
     ],
 )
 def test_bad_input_one_line_error(ros_env, args, words):

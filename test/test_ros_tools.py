@@ -253,11 +253,22 @@ def test_node_keyed_params_file_read_only_parameters_and_waiting_log(tmp_path):
 
 
 # --------------------------------------------------------------------------- hosts
-def test_a_run_split_between_the_demo_and_a_launch_equals_the_reference(tmp_path):
+@pytest.mark.parametrize(
+    "per_process, robot_processes",
+    [
+        (1, ["robot_1", "robot_2", "robot_3", "robot_4"]),
+        (2, ["robot_1+robot_2", "robot_3+robot_4"]),
+    ],
+    ids=["one-robot-per-process", "two-robots-per-process"],
+)
+def test_a_run_split_between_the_demo_and_a_launch_equals_the_reference(
+    tmp_path, per_process, robot_processes
+):
     """Two "hosts" on one machine: ``formation_demo --only`` runs the recorder, the
     exosystem and the supervisor, ``ros2 launch ... only:=`` the robots and the
-    visualizer; each ends by itself, and the demo's analysis of the bag is the
-    sampled reference simulation to 1e-9."""
+    visualizer (one robot per process, or two: ``robots_per_process:=2``); each ends
+    by itself, and the demo's analysis of the bag is the sampled reference simulation
+    to 1e-9."""
     import sys
 
     from formation_control.tools.process_group import executable
@@ -275,7 +286,8 @@ def test_a_run_split_between_the_demo_and_a_launch_equals_the_reference(tmp_path
     )
     robots = _start(
         _launch(
-            "only:=robot_1,robot_2,robot_3,robot_4,visualizer",
+            f"only:={','.join(robot_processes)},visualizer",
+            f"robots_per_process:={per_process}",
             "discovery:=localhost",
             "record:=true",  # the run is recorded (on the other host)
             "duration:=1",
@@ -299,7 +311,7 @@ def test_a_run_split_between_the_demo_and_a_launch_equals_the_reference(tmp_path
         assert not BAD.search(log), log[-3000:]
     assert "[demo] started robot" not in demo_log
     # each side started only its share (launch names its processes "[<name>-<n>]")
-    assert all(f"[robot_{i}-" in launch_log for i in range(1, 5)), launch_log[-3000:]
+    assert all(f"[{name}-" in launch_log for name in robot_processes), launch_log[-3000:]
     assert not any(f"[{n}-" in launch_log for n in ("supervisor", "exosystem", "recorder"))
     ref = tmp_path / "ref"
     sim = subprocess.run(
@@ -330,12 +342,16 @@ def test_only_and_discovery_refuse_bad_values_in_one_line(tmp_path):
         "processes are recorder, exosystem, robot_1, robot_2, robot_3, robot_4, visualizer, "
         "supervisor"
     ]
-    launch = subprocess.run(
-        _launch("discovery:=lan"), env=_env(), capture_output=True, text=True, timeout=60
-    )
-    assert launch.returncode != 0
-    assert "discovery must be one of localhost, subnet, not 'lan'" in launch.stdout + launch.stderr
-    assert "Traceback" not in launch.stdout + launch.stderr
+    for arg, message in [
+        ("discovery:=lan", "discovery must be one of localhost, subnet, not 'lan'"),
+        ("robots_per_process:=0", "robots_per_process:=0 must be an integer >= 1"),
+    ]:
+        launch = subprocess.run(
+            _launch(arg), env=_env(), capture_output=True, text=True, timeout=60
+        )
+        assert launch.returncode != 0
+        assert message in launch.stdout + launch.stderr
+        assert "Traceback" not in launch.stdout + launch.stderr
 
 
 # --------------------------------------------------------------------------- stops

@@ -4,8 +4,10 @@
     ros2 launch formation_control formation.launch.py record:=true duration:=5 bag:=/tmp/run1
     ros2 launch formation_control formation.launch.py scenario:=/path/s.yaml mode:=realtime
     ros2 launch formation_control formation.launch.py only:=robot_2 discovery:=subnet
+    ros2 launch formation_control formation.launch.py robots_per_process:=2
 
-One ``formation_robot`` process per robot of the scenario (namespace ``/<robot>``), the
+One ``formation_robot`` process per robot of the scenario (namespace ``/<robot>``; with
+``robots_per_process:=K``, one per K robots), the
 exosystem, the visualizer, the supervisor and, with ``record:=true``, the recorder: the
 same list ``formation_demo`` starts.  The launch ends by itself, with status 0, once the
 supervisor (and the recorder) have exited after the run; a process that dies before that
@@ -30,6 +32,11 @@ ARGUMENTS = {
         "start only these processes, separated by commas (this host's share of a run on "
         "several hosts: recorder, exosystem, robot names, visualizer, supervisor); "
         "empty = all",
+    ),
+    "robots_per_process": (
+        "1",
+        "robots per robot process; K > 1 runs K robots' nodes in one process each "
+        "(named robot_1+robot_2), on the same topics",
     ),
     "discovery": (
         "",
@@ -143,6 +150,12 @@ def _launch_setup(context, *args, **kwargs):
     rate = _number("rate", cfg["rate"])
     duration = _number("duration", cfg["duration"])
     record = _flag("record", cfg["record"])
+    per_process = _number("robots_per_process", cfg["robots_per_process"])
+    if per_process < 1 or per_process != int(per_process):
+        raise LaunchArgumentError(
+            f"launch argument robots_per_process:={cfg['robots_per_process']} must be an "
+            "integer >= 1"
+        )
     bag = None
     if record:
         bag = cfg["bag"] or os.path.join(os.getcwd(), time.strftime("formation_bag_%Y%m%d-%H%M%S"))
@@ -157,6 +170,7 @@ def _launch_setup(context, *args, **kwargs):
         duration=duration,
         bag=bag,
         visualize=_flag("visualize", cfg["visualize"]),
+        robots_per_process=int(per_process),
     )
     try:
         procs = select_processes(procs, cfg["only"])

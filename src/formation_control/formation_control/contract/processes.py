@@ -13,6 +13,14 @@ visualizer    formation_visualizer     /           use_sim_time                 
 supervisor    formation_supervisor     /           mode, rate, duration, ...       yes
 ============  =======================  ==========  ==============================  ========
 
+With ``robots_per_process`` K > 1 the robots are grouped K at a time, in the
+scenario's order, into processes named ``robot_1+robot_2`` (executable
+``formation_robot``, root namespace, parameter ``robots``): each robot still has
+its own ``/<robot>/plant`` and ``/<robot>/controller`` nodes on the same topics,
+so the fleet, the bag and the analysis do not change; the robots of one process
+share its DDS participant and its executor (one thread), which saves the
+process switches of a 2-core machine and the discovery of large fleets.
+
 *Required* processes are the ones the run waits for: the run is over when
 each of them has exited with status 0 (the supervisor after ``finished``, the
 recorder after it closed the bag); every other process ends by itself on the
@@ -42,13 +50,19 @@ from .topics import MODES
 
 __all__ = [
     "DISCOVERY",
+    "GROUP_SEPARATOR",
     "Process",
+    "robot_groups",
     "awaited",
     "discovery_environment",
+    "repeated",
     "ros_arguments",
     "run_processes",
     "select_processes",
 ]
+
+#: joins the robots' names into the name of a process that runs several of them
+GROUP_SEPARATOR = "+"
 
 #: ``--discovery`` / ``discovery:=`` choice -> ``ROS_AUTOMATIC_DISCOVERY_RANGE``
 DISCOVERY = {"localhost": "LOCALHOST", "subnet": "SUBNET"}
@@ -65,6 +79,17 @@ class Process:
     required: bool = False
 
 
+def robot_groups(robot_names: list[str], robots_per_process: int = 1) -> list[list[str]]:
+    """The robots of each robot process: ``robots_per_process`` at a time, in order
+    (the last group takes the rest).  Raises ``ValueError`` for a count below 1."""
+    if isinstance(robots_per_process, bool) or not isinstance(robots_per_process, int):
+        raise ValueError(f"robots per process must be an integer, not {robots_per_process!r}")
+    if robots_per_process < 1:
+        raise ValueError(f"robots per process must be at least 1, not {robots_per_process}")
+    k = robots_per_process
+    return [list(robot_names[i : i + k]) for i in range(0, len(robot_names), k)]
+
+
 def run_processes(
     scenario_path: str | Path,
     robot_names: list[str],
@@ -73,16 +98,19 @@ def run_processes(
     duration: float = 0.0,
     bag: str | Path | None = None,
     visualize: bool = True,
+    robots_per_process: int = 1,
 ) -> list[Process]:
     """The processes of one run, in start order.
 
     ``rate`` and ``duration`` of 0 mean the scenario's own; ``bag`` (a directory
     that must not exist) adds the recorder, and every node then waits for its
     subscriptions at the start barrier (``expect_recorder``).  The robots'
-    names come from the scenario (``robots[*].name``).
+    names come from the scenario (``robots[*].name``); ``robots_per_process``
+    groups them (:func:`robot_groups`).
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, not {mode!r}")
+    groups = robot_groups(robot_names, robots_per_process)
     record = bag is not None
     sc = str(scenario_path)
     common = {
@@ -104,13 +132,18 @@ def run_processes(
             )
         )
     out.append(Process("exosystem", "formation_exosystem", {**common, "use_sim_time": sim_time}))
-    for name in robot_names:
+    for group in groups:
+        if len(group) == 1:
+            name = group[0]
+            params, namespace = {"robot_id": name}, f"/{name}"
+        else:
+            name, params, namespace = GROUP_SEPARATOR.join(group), {"robots": ",".join(group)}, ""
         out.append(
             Process(
                 name,
                 "formation_robot",
-                {**common, "robot_id": name, "use_sim_time": sim_time},
-                namespace=f"/{name}",
+                {**common, **params, "use_sim_time": sim_time},
+                namespace=namespace,
             )
         )
     if visualize:
@@ -128,6 +161,11 @@ def run_processes(
     return out
 
 
+def repeated(names: list[str]) -> list[str]:
+    """The names that occur more than once in ``names``, sorted."""
+    return sorted({n for n in names if names.count(n) > 1})
+
+
 def select_processes(processes: list[Process], only: str | list[str] | None) -> list[Process]:
     """The processes named in ``only`` (a list, or names separated by commas), in
     start order; ``None`` or empty: all.  Raises ``ValueError`` naming unknown or
@@ -143,9 +181,9 @@ def select_processes(processes: list[Process], only: str | list[str] | None) -> 
             f"no process {', '.join(map(repr, unknown))} in this run; "
             f"its processes are {', '.join(valid)}"
         )
-    repeated = sorted({n for n in names if names.count(n) > 1})
-    if repeated:
-        raise ValueError(f"process {', '.join(map(repr, repeated))} named twice")
+    twice = repeated(names)
+    if twice:
+        raise ValueError(f"process {', '.join(map(repr, twice))} named twice")
     return [p for p in processes if p.name in names]
 
 

@@ -1,4 +1,4 @@
-"""``formation_robot``: the plant and the controller of one robot, in one process.
+"""``formation_robot``: the plant and the controller of one robot (or of several), in one process.
 
 Nodes ``/<robot_id>/plant`` (:class:`~.plant.PlantNode`) and
 ``/<robot_id>/controller`` (:class:`~.controller.ControllerNode`) each build
@@ -47,6 +47,13 @@ Parameters (both nodes, read from each node's own parameters): ``scenario``
 ``intra_process`` (bool) and rclpy's own ``use_sim_time``.  The robot (and so
 the nodes' namespace) is ``robot_id`` or, without it, the namespace the process
 was started in (``--ros-args -r __ns:=/robot_1``).
+
+Several robots in one process: ``-p robots:=robot_1,robot_2`` (root namespace,
+no ``robot_id``) builds the two nodes of each, in its own namespace, on the same
+topics as separate processes would use, spun by the process's one executor
+(``formation_demo --robots-per-process``, ``contract/processes.py``).  The
+process then lives and ends as one: it ends when one of its robots ends (the
+run is over, or a node refused, which ends the run anyway).
 """
 
 from __future__ import annotations
@@ -55,6 +62,8 @@ import sys
 
 from rclpy.node import Node
 
+from formation_control.contract.processes import repeated
+
 from .common import ConfigError, print_help, wants_help
 from .controller import ControllerNode
 from .lifecycle import run_nodes
@@ -62,7 +71,15 @@ from .params import PARAMS, declare, scenario_or_schedule
 from .plant import PlantNode
 from .robot_base import ROBOT_PARAMS, IntraProcess, RobotNode
 
-__all__ = ["PlantNode", "ControllerNode", "IntraProcess", "main", "build_robot", "robot_id"]
+__all__ = [
+    "PlantNode",
+    "ControllerNode",
+    "IntraProcess",
+    "main",
+    "build_robot",
+    "robot_id",
+    "robot_ids",
+]
 
 
 def robot_id(probe: Node | None = None) -> str:
@@ -97,6 +114,27 @@ def robot_id(probe: Node | None = None) -> str:
     return name
 
 
+def robot_ids(probe: Node) -> list[str]:
+    """The robots this process runs: parameter ``robots`` (names separated by commas,
+    in the root namespace and without ``robot_id``), else the one of :func:`robot_id`."""
+    given = declare(probe, {"robots": ROBOT_PARAMS["robots"]}, common=False)["robots"]
+    names = [n.strip() for n in str(given).split(",") if n.strip()]
+    if not names:
+        return [robot_id(probe)]
+    namespace = probe.get_namespace().strip("/")
+    single = declare(probe, {"robot_id": ROBOT_PARAMS["robot_id"]}, common=False)["robot_id"]
+    if namespace or single:
+        where = f"namespace {'/' + namespace!r}" if namespace else f"robot_id {single!r}"
+        raise ConfigError(
+            f"parameter robots {given!r} runs several robots, each in its own namespace; "
+            f"drop the {where}"
+        )
+    twice = repeated(names)
+    if twice:
+        raise ConfigError(f"parameter robots names {', '.join(map(repr, twice))} twice")
+    return names
+
+
 def build_robot(robot_id: str, scenario=None, **kwargs) -> list[RobotNode]:
     """The two nodes of robot ``robot_id`` (plant first), linked in-process if enabled.
 
@@ -121,11 +159,11 @@ def main(args=None) -> int:
         # destroyed is discovery traffic for every other process of the run)
         probe = Node("_formation_robot_probe", start_parameter_services=False)
         try:
-            name = robot_id(probe)
+            names = robot_ids(probe)
             scenario = scenario_or_schedule("formation_robot", probe)
         finally:
             probe.destroy_node()
-        nodes = build_robot(name, scenario)
+        nodes = [node for name in names for node in build_robot(name, scenario)]
         done = Future()
 
         def check():

@@ -32,6 +32,7 @@ __all__ = ["RobotNode", "IntraProcess", "ROBOT_PARAMS", "CATCH_UP_S", "QOS"]
 
 ROBOT_PARAMS = {
     "robot_id": ("", "name of the robot in the scenario, e.g. robot_1"),
+    "robots": ("", "several robots in this process, e.g. robot_1,robot_2 (root namespace)"),
     "stale_age": (0.05, "realtime: an edge measurement older than this [s] counts as stale"),
 }
 

@@ -3,8 +3,10 @@
     formation_demo [--scenario FILE] [--mode lockstep|realtime] [--rate HZ]
                    [--out DIR] [--duration S] [--no-record]
                    [--only NAMES] [--discovery localhost|subnet]
+                   [--robots-per-process K]
 
-One process per robot (``formation_robot``), the exosystem, the supervisor
+One process per robot (``formation_robot``; ``--robots-per-process K``: K
+robots per process), the exosystem, the supervisor
 (sim clock and schedule) and the recorder (``DIR/bag``), all started from the
 installed package (``<prefix>/lib/formation_control/<exe>``, as ``ros2 run``
 resolves them) in one process group of their own, so a terminal Ctrl-C reaches
@@ -123,6 +125,7 @@ def _children(args, scenario) -> list[Child]:
         rate=float(args.rate),
         duration=float(args.duration),
         bag=None if args.no_record else args.out / "bag",
+        robots_per_process=args.robots_per_process,
     )
     procs = select_processes(procs, args.only)
     return [

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from formation_control.contract.processes import DISCOVERY, run_processes, select_processes
 
-from .checks import positive_float
+from .checks import positive_float, positive_int
 
 __all__ = ["DemoError", "MAX_DOMAIN_ID", "default_scenario", "parse_args", "validate"]
 
@@ -89,6 +89,14 @@ def parse_args(argv=None) -> argparse.Namespace:
         "host passes the same other arguments",
     )
     p.add_argument(
+        "--robots-per-process",
+        type=positive_int,
+        default=1,
+        metavar="K",
+        help="robots per robot process (default 1: one process per robot); K > 1 runs "
+        "K robots' node pairs in one process each, named robot_1+robot_2, on the same topics",
+    )
+    p.add_argument(
         "--discovery",
         default=None,
         choices=tuple(DISCOVERY),
@@ -155,7 +163,12 @@ def validate(args: argparse.Namespace):
     if problem is not None:
         raise DemoError(f"argument --out: {problem}", 2)
     try:
-        every = run_processes(path, [r.name for r in scenario.robots], bag=args.out / "bag")
+        every = run_processes(
+            path,
+            [r.name for r in scenario.robots],
+            bag=args.out / "bag",
+            robots_per_process=args.robots_per_process,
+        )
         args.only = [p.name for p in select_processes(every, args.only)] if args.only else None
     except ValueError as exc:
         raise DemoError(f"argument --only: {exc}", 2) from None
