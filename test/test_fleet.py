@@ -200,6 +200,36 @@ def test_the_watchdog_names_the_longest_silent_node_first_while_it_hears_the_oth
     assert overdue(both, 10.0, 1.5, (), two) == ["/robot_1/plant"]
 
 
+def test_a_node_is_seen_while_any_node_of_its_process_is():
+    from formation_control.contract.fleet import overdue, process_last_seen
+
+    reports = {
+        # robot_1 and robot_2 in one process (instance "a"): robot_1's plant reported late
+        "/robot_1/plant": ("a", 7.0),
+        "/robot_1/controller": ("a", 9.8),
+        "/robot_2/plant": ("a", 9.6),
+        # robot_3 alone (instance "b"), killed: nothing since 8.0
+        "/robot_3/plant": ("b", 8.0),
+        "/robot_3/controller": ("b", 7.9),
+        "/exosystem": ("", 9.9),  # no instance: on its own
+    }
+    seen = process_last_seen(reports)
+    assert seen == {
+        "/robot_1/plant": 9.8,
+        "/robot_1/controller": 9.8,
+        "/robot_2/plant": 9.8,
+        "/robot_3/plant": 8.0,
+        "/robot_3/controller": 8.0,
+        "/exosystem": 9.9,
+    }
+    instance = {n: i or n for n, (i, _) in reports.items()}
+    # only the killed process is named; the late heartbeat of a living one is not
+    assert overdue(seen, 10.0, 1.5, (), instance) == ["/robot_3/controller", "/robot_3/plant"]
+    # without the process rule the living robot_1 would be named first
+    own = {n: t for n, (_, t) in reports.items()}
+    assert overdue(own, 10.0, 1.5, (), instance)[0] == "/robot_1/plant"
+
+
 def test_robot_with_another_K_Z_is_refused_with_one_line(fleet, tmp_path):
     text = SCENARIO.read_text()
     other = tmp_path / "k40.yaml"
@@ -246,22 +276,33 @@ def _started(f: Fleet) -> float:
     return got[0]
 
 
-def test_watchdog_ends_a_lockstep_run_naming_the_killed_robot(fleet, tmp_path):
+@pytest.mark.parametrize(
+    "per_process, killed, others",
+    [
+        (1, "robot_2", ("robot_1", "robot_3", "robot_4")),
+        (2, "robot_1+robot_2", ("robot_3+robot_4",)),
+    ],
+    ids=["one-robot-per-process", "two-robots-per-process"],
+)
+def test_watchdog_ends_a_lockstep_run_naming_the_killed_robot(
+    fleet, tmp_path, per_process, killed, others
+):
     import json
 
     bag = tmp_path / "bag"
-    f = fleet(mode="lockstep", duration=30.0, bag=bag)
+    f = fleet(mode="lockstep", duration=30.0, bag=bag, robots_per_process=per_process)
     f.start_all()
     _started(f)
     time.sleep(2.0)
-    f.procs["robot_2"].kill()
-    killed = time.time()
-    named = f.supervisor_line(r"watchdog: robot_2", 10)
+    f.procs[killed].kill()
+    killed_at = time.time()
+    # a process of several robots is named with all of them
+    named = f.supervisor_line(rf"watchdog: {re.escape(killed)} stopped", 10)
     assert named is not None, f.log("supervisor")[-3000:]
-    assert named[0] - killed < 2.0, (named, killed)
+    assert named[0] - killed_at < 2.0, (named, killed_at)
     assert f.wait("supervisor", 30) == 1
     sup = _error_lines(f.log("supervisor"))
-    assert len(sup) == 1 and "robot_2" in sup[0], sup
+    assert len(sup) == 1 and killed in sup[0], sup
     # the recorder closed the bag; the analysis reads it up to the last step and says so
     assert f.wait("recorder", 30) == 0, f.log("recorder")[-2000:]
     assert (bag / "metadata.yaml").is_file()
@@ -271,7 +312,7 @@ def test_watchdog_ends_a_lockstep_run_naming_the_killed_robot(fleet, tmp_path):
     assert cov["ended_early"] and cov["last_phase"] == "aborted", cov
     assert 0.0 < cov["analysed_until"] < 30.0, cov
     # the others stop on the aborted phase
-    for name in ("robot_1", "robot_3", "robot_4", "exosystem"):
+    for name in (*others, "exosystem"):
         assert f.wait(name, 30) == 1, name
 
 

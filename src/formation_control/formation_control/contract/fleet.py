@@ -47,6 +47,7 @@ __all__ = [
     "Rejoin",
     "fleet_nodes",
     "overdue",
+    "process_last_seen",
     "EXOSYSTEM_PROCESS",
 ]
 
@@ -123,6 +124,23 @@ def fleet_nodes(sc: Scenario) -> dict[str, str]:
         out[node_path(NODE_PLANT, f"/{r.name}")] = r.name
         out[node_path(NODE_CONTROLLER, f"/{r.name}")] = r.name
     return out
+
+
+def process_last_seen(reports: dict[str, tuple[str, float]]) -> dict[str, float]:
+    """``{node: time}``: when the process of each node last reported, from
+    ``reports`` = ``{node: (instance, arrival time of its last status)}``.
+
+    A status from any node of a process instance shows that the process lives
+    (one executor thread runs all of its nodes: they stop together), so a node
+    counts as seen when any node of its instance was; a node whose report has
+    no instance counts on its own.  This keeps a busy process, whose nodes'
+    heartbeats reach the watcher unevenly, from being named as stopped while it
+    is heard."""
+    latest: dict[str, float] = {}
+    for instance, t in reports.values():
+        if instance:
+            latest[instance] = max(latest.get(instance, t), t)
+    return {n: latest[i] if i else t for n, (i, t) in reports.items()}
 
 
 def overdue(

@@ -22,10 +22,11 @@
    times, ``finished`` when every robot reported the final step (realtime:
    or 1 s after the sim time passed the duration), lingers ``linger`` s so the
    latched phase reaches everyone, and exits.
-5. Watchdog: a node whose status has not arrived for ``watchdog_timeout`` s
-   is named (its process, its last step), the longest silent first, and only
-   while other processes are heard: while nobody is, the statuses queued
-   meanwhile come first (``contract.fleet.overdue``).
+5. Watchdog: a node of which no process-mate (a node of the same process
+   instance, itself included) has reported for ``watchdog_timeout`` s is named
+   (its process, its last step), the longest silent first, and only while
+   other processes are heard: while nobody is, the statuses queued meanwhile
+   come first (``contract.fleet.process_last_seen``, ``overdue``).
    Lockstep: the run cannot go on —
    phase ``aborted`` (the recorder closes the bag, the nodes exit), one error
    line, exit 1.  Real time: a warning, the others go on; a restarted robot
@@ -56,7 +57,9 @@ from formation_control.contract.fleet import (
     Status,
     fleet_nodes,
     overdue,
+    process_last_seen,
 )
+from formation_control.contract.processes import GROUP_SEPARATOR
 from formation_control.contract.schedule import Schedule
 from formation_control.contract.timing import step_index
 from formation_control.contract.topics import (
@@ -273,19 +276,24 @@ class SupervisorNode(FormationNode):
         if self.failure is not None or "finished" in self.announced:
             return
         now = time.monotonic()
-        last_seen = {node: t for node, (_, t) in self.status.items()}
-        for node in overdue(last_seen, now, self.watchdog_timeout, self.silent, self.fleet):
-            st, t = self.status[node]
+        last_seen = process_last_seen(
+            {node: (st.instance, t) for node, (st, t) in self.status.items()}
+        )
+        # a process instance is the unit that stops (several robots may share one)
+        instance = {node: st.instance or self.fleet[node] for node, (st, _) in self.status.items()}
+        for node in overdue(last_seen, now, self.watchdog_timeout, self.silent, instance):
+            st, t = self.status[node][0], last_seen[node]
             self.silent[node] = now
             process = self.fleet[node]
-            what = f"{node} ({process}) has not reported for {now - t:.1f} s (last at step {st.k})"
+            # the robots of its process instance (one, or several in one process)
+            mates = [n for n in self.fleet if instance.get(n) == instance[node]]
+            label = GROUP_SEPARATOR.join(dict.fromkeys(self.fleet[n] for n in mates))
+            what = f"{node} ({label}) has not reported for {now - t:.1f} s (last at step {st.k})"
             if self.started and self.schedule.mode == "lockstep":
-                peers = [n for n, p in self.fleet.items() if p == process and n != node]
-                also = [n for n in peers if now - self.status.get(n, (None, 0.0))[1] >= 1.0]
-                names = ", ".join([node, *also])
+                names = ", ".join([node] + [n for n in mates if n != node])
                 self.abort(
                     1,
-                    f"watchdog: {process} stopped ({names} silent for {now - t:.1f} s, last at "
+                    f"watchdog: {label} stopped ({names} silent for {now - t:.1f} s, last at "
                     f"step {st.k}); a lockstep run cannot go on without it",
                 )
                 return
