@@ -12,12 +12,15 @@ launched to the first ``/clock``) with the children's CPU time by then.
 ``/proc/PID/stat``, polled every 0.2 s, start-up included), e.g. the recorder's
 share of a recorded run.
 
+``--robots-per-process K`` passes ``formation_demo --robots-per-process K`` (K
+robots' node pairs in one process each, the same topics and bag).
+
 ``--profile robot_1`` also runs that child under cProfile
 (``FORMATION_DEMO_PROFILE``, see ``tools/demo.py``) and prints its top functions.
 
     source scripts/env.sh
     ROS_DOMAIN_ID=140 python bench/bench_ros_multiprocess.py [--duration 40] [--per-process]
-        [--profile robot_1]
+        [--profile robot_1] [--robots-per-process K]
 
 Each variant gets its own ``ROS_DOMAIN_ID`` (100..149) unless one is set, and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.
@@ -75,6 +78,8 @@ def run_variant(
         cmd += ["--scenario", args.scenario]
     if args.rate:
         cmd += ["--rate", str(args.rate)]
+    if args.robots_per_process != 1:
+        cmd += ["--robots-per-process", str(args.robots_per_process)]
     cmd += extra
     t0 = time.monotonic()
     if args.per_process:
@@ -140,7 +145,10 @@ def _proc_table() -> dict[int, tuple[int, float]]:
 
 
 def _child_name(pid: int) -> str:
-    """The demo's name of a child: the robot's namespace, else the executable."""
+    """The demo's name of a child: the robot's namespace, or its robots joined as the demo
+    names a process of several (``robot_1+robot_2``), else the executable."""
+    from formation_control.contract.processes import GROUP_SEPARATOR
+
     try:
         with open(f"/proc/{pid}/cmdline", "rb") as f:
             argv = [a.decode() for a in f.read().split(b"\0") if a]
@@ -149,6 +157,8 @@ def _child_name(pid: int) -> str:
     for a in argv:
         if a.startswith("__ns:="):
             return a[6:].strip("/")
+        if a.startswith("robots:="):
+            return GROUP_SEPARATOR.join(n.strip() for n in a[8:].split(",") if n.strip())
     exe = next((Path(a).name for a in argv if "formation_" in a), None)
     return exe.replace("formation_", "") if exe else Path(argv[0]).name if argv else "?"
 
@@ -210,6 +220,9 @@ def main(argv=None) -> int:
         default=os.environ.get("FORMATION_DEMO_PROFILE", ""),
         help="child name(s) to run under cProfile, e.g. robot_1",
     )
+    ap.add_argument(
+        "--robots-per-process", type=int, default=1, metavar="K", help="robots per process"
+    )
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--timeout", type=float, default=3600.0)
     ap.add_argument("--keep", action="store_true", help="keep the run directories")
@@ -218,7 +231,8 @@ def main(argv=None) -> int:
     base = Path(tempfile.mkdtemp(prefix="bench_ros_mp_"))
     domain = 100 + os.getpid() % 50
     print(
-        f"bench: {args.mode}, {args.duration:g} s simulated, {os.cpu_count()} CPUs, runs in {base}"
+        f"bench: {args.mode}, {args.duration:g} s simulated, {os.cpu_count()} CPUs, "
+        f"{args.robots_per_process} robot(s) per process, runs in {base}"
     )
     variants = [("with recorder", [], "record"), ("without recorder", ["--no-record"], "no-record")]
     rows = []

@@ -11,6 +11,10 @@ RTF, start-up (processes launched to the first ``/clock``), the children's CPU t
 and the CPU per robot-step of the run (the children's CPU after the first
 ``/clock``, which leaves start-up out, over N × steps).
 
+``--robots-per-process 1,4`` runs each size with each grouping
+(``formation_demo --robots-per-process K``: K robots' node pairs per process, the
+same topics and bag); the CPU per robot-step then shows where grouping wins.
+
 Each run gets ``--timeout`` s; then the demo gets SIGINT (it stops its children),
 and the line says how far the run got.  Recorded runs end with the analysis of the
 bag (``formation_analyze``'s), which is timed apart (``total``).
@@ -18,6 +22,7 @@ bag (``formation_analyze``'s), which is timed apart (``total``).
     source scripts/env.sh
     python bench/bench_scaling.py [--robots 4,8,16,32] [--duration 3] [--seed 14]
                                   [--harmonics 1] [--only record|no-record] [--timeout 600]
+                                  [--robots-per-process 1[,4,...]]
 
 Each run gets its own ``ROS_DOMAIN_ID`` (``--domain`` and up, default 180) and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.
@@ -60,7 +65,9 @@ def write_scenario(path: Path, seed: int, n: int, graph: str, harmonics: int) ->
     return str(doc["description"])
 
 
-def run(args, n: int, scenario: Path, out: Path, record: bool, domain: int) -> dict:
+def run(
+    args, n: int, scenario: Path, out: Path, record: bool, domain: int, per_process: int = 1
+) -> dict:
     env = dict(os.environ)
     env["ROS_DOMAIN_ID"] = str(domain)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -73,6 +80,8 @@ def run(args, n: int, scenario: Path, out: Path, record: bool, domain: int) -> d
         str(args.duration),
         "--out",
         str(out),
+        "--robots-per-process",
+        str(per_process),
     ]
     if not record:
         cmd.append("--no-record")
@@ -90,7 +99,7 @@ def run(args, n: int, scenario: Path, out: Path, record: bool, domain: int) -> d
             proc.kill()
             stdout, stderr = proc.communicate()
     total = time.monotonic() - t0
-    row = {"n": n, "record": record, "ok": False, "total": total}
+    row = {"n": n, "record": record, "k": per_process, "ok": False, "total": total}
     m = FINISHED.search(stdout)
     if proc.returncode != 0 or not m:
         got = PROGRESS.findall(stdout)
@@ -124,7 +133,7 @@ def run(args, n: int, scenario: Path, out: Path, record: bool, domain: int) -> d
 
 def _line(row: dict) -> str:
     kind = "recorded" if row["record"] else "not recorded"
-    head = f"N={row['n']:<3d} {kind:<13s}"
+    head = f"N={row['n']:<3d} K={row['k']:<2d} {kind:<13s}"
     if not row["ok"]:
         return f"{head} NOT COMPLETED: {row['why']} (total {row['total']:.1f} s)"
     return (
@@ -146,11 +155,26 @@ def main(argv=None) -> int:
     ap.add_argument("--timeout", type=float, default=600.0, help="wall seconds per run")
     ap.add_argument("--domain", type=int, default=180, help="first ROS_DOMAIN_ID")
     ap.add_argument("--keep", action="store_true", help="keep the run directories")
+    ap.add_argument(
+        "--robots-per-process",
+        default="1",
+        metavar="K[,K...]",
+        help="robots per robot process, comma-separated groupings to compare (default 1)",
+    )
     args = ap.parse_args(argv)
     try:
         sizes = [int(x) for x in args.robots.split(",") if x.strip()]
     except ValueError:
         ap.error(f"--robots: expected numbers separated by commas, not {args.robots!r}")
+    try:
+        groupings = [int(x) for x in args.robots_per_process.split(",") if x.strip()]
+    except ValueError:
+        groupings = []
+    if not groupings or min(groupings) < 1:
+        ap.error(
+            "--robots-per-process: expected integers >= 1 separated by commas, "
+            f"not {args.robots_per_process!r}"
+        )
     args.rate = 1000.0  # the generated scenarios' controller.rate
     base = Path(tempfile.mkdtemp(prefix="bench_scaling_"))
     variants = [v for v in (True, False) if args.only != ("no-record" if v else "record")]
@@ -171,23 +195,24 @@ def main(argv=None) -> int:
                 print(f"N={n}: no scenario: {exc}")
                 continue
             print(f"# {what}")
-            for record in variants:
-                out = base / f"n{n}_{'rec' if record else 'norec'}"
-                row = run(args, n, scenario, out, record, domain)
-                domain += 1
-                print(_line(row) + f"  [load {os.getloadavg()[0]:.1f}]", flush=True)
-                rows.append(row)
-                if not args.keep:
-                    shutil.rmtree(out, ignore_errors=True)
+            for k in groupings:
+                for record in variants:
+                    out = base / f"n{n}_k{k}_{'rec' if record else 'norec'}"
+                    row = run(args, n, scenario, out, record, domain, k)
+                    domain += 1
+                    print(_line(row) + f"  [load {os.getloadavg()[0]:.1f}]", flush=True)
+                    rows.append(row)
+                    if not args.keep:
+                        shutil.rmtree(out, ignore_errors=True)
     finally:
         if not args.keep:
             shutil.rmtree(base, ignore_errors=True)
     done = [r for r in rows if r["ok"]]
     if done:
-        print("\nN    recorded  RTF     start-up [s]  ms CPU/robot-step")
+        print("\nN    K   recorded  RTF     start-up [s]  ms CPU/robot-step")
         for r in done:
             print(
-                f"{r['n']:<4d} {'yes' if r['record'] else 'no':<9s} {r['rtf']:6.3f}  "
+                f"{r['n']:<4d} {r['k']:<3d} {'yes' if r['record'] else 'no':<9s} {r['rtf']:6.3f}  "
                 f"{r['startup']:12.2f}  {r['ms_per_robot_step']:8.3f}"
             )
     return 0 if rows and all(r["ok"] for r in rows) else 1
