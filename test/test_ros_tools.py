@@ -375,7 +375,10 @@ def _ros2_run_graph(tmp_path: Path, env: dict, trial: int) -> list[tuple[str, su
 
 
 def _stop_and_check(
-    group: list[tuple[str, subprocess.Popen]], logs: list[Path], ros2_run: bool = False
+    group: list[tuple[str, subprocess.Popen]],
+    logs: list[Path],
+    ros2_run: bool = False,
+    launched: int = 0,
 ) -> list[str]:
     """SIGINT every process group; each must exit 0 within 2 s.  Returns the failures.
 
@@ -384,8 +387,12 @@ def _stop_and_check(
     status (a child ended by SIGINT gives 254); exit -2 is the CLI itself ended by the
     signal outside that wait (our executable ended with the run and the CLI was tearing
     down: Python ends by SIGINT when ``KeyboardInterrupt`` ends it), the CLI's business;
-    the logs are still judged."""
+    the logs are still judged.  ``launched``: the group is one ``ros2 launch`` of that
+    many processes; its exit -2 is the same teardown of the launch CLI, and only
+    counts as the CLI's when its log showed every one of them finished cleanly before
+    the signal was sent (the run was over by itself)."""
     failures = []
+    over = launched > 0 and _all_finished_cleanly(logs, launched)
     for _name, p in group:
         try:
             os.killpg(p.pid, signal.SIGINT)
@@ -400,12 +407,22 @@ def _stop_and_check(
             _kill_group(p)
             continue
         if rc != 0 and not (ros2_run and rc == -signal.SIGINT):
+            if rc == -signal.SIGINT and over:
+                continue
             failures.append(f"{name}: exit {rc}")
     for path in logs:
         for line in path.read_text(errors="replace").splitlines():
             if BAD.search(line):
                 failures.append(f"{path.name}: {line}")
     return failures
+
+
+def _all_finished_cleanly(logs: list[Path], count: int) -> bool:
+    """``ros2 launch``'s log shows ``count`` processes that finished cleanly."""
+    text = "\n".join(p.read_text(errors="replace") for p in logs)
+    return (
+        len(set(re.findall(r"\[INFO\] \[([\w-]+)\]: process has finished cleanly", text))) == count
+    )
 
 
 def _ours_in_group(pgid: int) -> list[int]:
@@ -485,7 +502,9 @@ def test_sigint_at_random_moments_stops_everything_cleanly(tmp_path):
             assert not bad, (trial, kind, bad)
             continue
         stopped += 1
-        got = _stop_and_check(group, logs, ros2_run=kind == "run")
+        got = _stop_and_check(
+            group, logs, ros2_run=kind == "run", launched=expected if kind == "launch" else 0
+        )
         if kind == "demo":
             # the demo reports 130 on SIGINT; its children must all have stopped cleanly
             got = [f for f in got if f != "demo: exit 130"]
