@@ -93,6 +93,37 @@ def test_robots_per_process_below_one_or_not_an_integer_is_refused(k):
         run_processes(SC, ROBOTS, robots_per_process=k)
 
 
+def test_the_visualizer_yields_the_cpu_in_real_time_only():
+    from formation_control.contract.processes import VIEWER_NICE
+
+    for mode, nice in (("lockstep", 0), ("realtime", VIEWER_NICE)):
+        procs = run_processes(SC, ROBOTS, mode=mode, bag="/tmp/b")
+        assert {p.name: p.nice for p in procs if p.nice} == ({"visualizer": nice} if nice else {})
+    assert VIEWER_NICE > 0
+
+
+def test_a_child_starts_with_its_niceness(tmp_path):
+    """formation_demo's children: ``Child.nice`` is added to the niceness the child
+    inherits, in lockstep (SCHED_BATCH) and in real time."""
+    import os
+    import sys
+
+    from formation_control.tools.process_group import Child, ProcessGroup
+
+    probe = [sys.executable, "-c", "import os; print(os.nice(0), os.sched_getscheduler(0))"]
+    base = os.nice(0)
+    for batch in (False, True):
+        for name, nice in (("plain", 0), ("viewer", 7)):
+            group = ProcessGroup(tmp_path / f"logs-{batch}", batch=batch)
+            child = Child(name, probe, nice=nice)
+            group.start(child, dict(os.environ))
+            assert child.proc.wait(timeout=30) == 0
+            group.close()
+            got = child.out_path.read_text().split()
+            assert int(got[0]) == min(base + nice, 19), (batch, name, got)
+            assert int(got[1]) == (os.SCHED_BATCH if batch else os.SCHED_OTHER), (batch, got)
+
+
 def test_discovery_choices():
     assert discovery_environment("localhost") == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     assert discovery_environment("subnet") == {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}

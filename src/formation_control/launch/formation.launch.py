@@ -215,6 +215,7 @@ def _launch_setup(context, *args, **kwargs):
                 parameters=[dict(p.parameters)],
                 additional_env=env or None,
                 output=output,
+                prefix=f"nice -n {p.nice}" if p.nice else None,
                 # the nodes stop cleanly on SIGINT within 2 s; SIGTERM after 5 s is a fallback
                 sigterm_timeout="5",
                 sigkill_timeout="5",

@@ -31,6 +31,13 @@ status before that is a failed run.
 ``/clock``; in real time the robots and the exosystem run on wall-clock
 timers.  The recorder and the visualizer always stamp with ``/clock``.
 
+In real time the visualizer runs at niceness :data:`VIEWER_NICE` (``nice``):
+on a machine the run keeps busy, a viewer that takes its turn on a core
+delays the robots' timers (their edges then arrive stale), while the
+visualizer itself only skips frames when it gets less CPU (it reads the
+odometry best-effort).  The recorder keeps the default: a recorder that lags
+loses samples from its writers' histories.
+
 On several hosts each host starts its share of the same list
 (:func:`select_processes`, ``formation_demo --only`` / the launch file's
 ``only:=``), every host with the same arguments (so ``expect_recorder`` agrees
@@ -51,6 +58,7 @@ from .topics import MODES
 __all__ = [
     "DISCOVERY",
     "GROUP_SEPARATOR",
+    "VIEWER_NICE",
     "Process",
     "robot_groups",
     "awaited",
@@ -63,6 +71,9 @@ __all__ = [
 
 #: joins the robots' names into the name of a process that runs several of them
 GROUP_SEPARATOR = "+"
+
+#: niceness of the visualizer in real time (the robots' timers come first)
+VIEWER_NICE = 10
 
 #: ``--discovery`` / ``discovery:=`` choice -> ``ROS_AUTOMATIC_DISCOVERY_RANGE``
 DISCOVERY = {"localhost": "LOCALHOST", "subnet": "SUBNET"}
@@ -77,6 +88,7 @@ class Process:
     parameters: dict = field(default_factory=dict)
     namespace: str = ""  # "" = the root namespace
     required: bool = False
+    nice: int = 0  # niceness the process starts with (``nice -n``)
 
 
 def robot_groups(robot_names: list[str], robots_per_process: int = 1) -> list[list[str]]:
@@ -148,7 +160,12 @@ def run_processes(
         )
     if visualize:
         out.append(
-            Process("visualizer", "formation_visualizer", {"scenario": sc, "use_sim_time": True})
+            Process(
+                "visualizer",
+                "formation_visualizer",
+                {"scenario": sc, "use_sim_time": True},
+                nice=VIEWER_NICE if mode == "realtime" else 0,
+            )
         )
     out.append(
         Process(

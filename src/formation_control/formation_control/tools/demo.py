@@ -133,6 +133,7 @@ def _children(args, scenario) -> list[Child]:
             p.name,
             executable(p.executable) + ros_arguments(p),
             p.required,
+            nice=p.nice,
             grace=RECORDER_GRACE if p.executable == "formation_recorder" else None,
         )
         for p in procs

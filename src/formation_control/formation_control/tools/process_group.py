@@ -10,6 +10,7 @@ installed executable like ``ros2 run`` does.
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import subprocess
@@ -93,6 +94,7 @@ class Child:
     name: str
     cmd: list[str]
     required: bool = False  # the run is over when every required child has exited
+    nice: int = 0  # niceness increment the child starts with
     grace: float | None = None  # s from SIGINT to SIGKILL; None = the group's
     proc: subprocess.Popen | None = None
     out_path: Path | None = None
@@ -147,6 +149,17 @@ def _batch_child():
         pass
 
 
+def _child_setup(batch: bool, nice: int) -> None:
+    """Child side (preexec): :func:`_batch_child` (lockstep) or :func:`_pdeathsig`, then
+    ``nice`` added to the niceness (a viewer that must not delay the real-time loop)."""
+    (_batch_child if batch else _pdeathsig)()
+    if nice:
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
+
+
 class ProcessGroup:
     """The children, all in one process group (the first child's pid)."""
 
@@ -171,7 +184,7 @@ class ProcessGroup:
             stderr=err,
             env=env,
             process_group=0 if self.pgid is None else self.pgid,
-            preexec_fn=_batch_child if self.batch else _pdeathsig,
+            preexec_fn=functools.partial(_child_setup, self.batch, child.nice),
             close_fds=True,
         )
         if self.pgid is None:
