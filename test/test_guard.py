@@ -164,6 +164,62 @@ def test_the_timer_reads_endpoints_when_a_count_changes_and_all_of_them_every_fu
     assert set(graph.counted) | set(graph.reads) == {"/robot_1/control"}
 
 
+def test_an_unnamed_endpoint_that_leaves_ends_the_retries():
+    """An endpoint seen without its node name is re-read every RETRY_PERIOD until it
+    has one (or leaves the graph first); then the retries stop (they would otherwise
+    read the topic every RETRY_PERIOD for the rest of the run)."""
+    from types import SimpleNamespace
+
+    from formation_control.core.scenario import load_scenario
+    from formation_control.nodes.guard import PublisherGuard
+
+    endpoints = {
+        "/robot_1/control": [
+            SimpleNamespace(node_name="_NODE_NAME_UNKNOWN_", node_namespace="", endpoint_gid=[7])
+        ]
+    }
+    timers = []
+
+    class Timer:
+        def __init__(self):
+            self.canceled = False
+            timers.append(self)
+
+        def cancel(self):
+            self.canceled = True
+
+        def is_canceled(self):
+            return self.canceled
+
+        def reset(self):
+            self.canceled = False
+
+    node = SimpleNamespace(
+        create_timer=lambda *a, **k: Timer(),
+        count_publishers=lambda topic: len(endpoints.get(topic, [])),
+        get_publishers_info_by_topic=lambda topic: list(endpoints.get(topic, [])),
+        get_logger=lambda: SimpleNamespace(warning=lambda *a: None),
+    )
+    guard = PublisherGuard(node, load_scenario(SCENARIO))
+    retry = timers[-1]
+    guard.watch(["/robot_1/control"])
+    guard.check()
+    assert guard.unnamed and not retry.is_canceled()
+    guard._retry()  # still there, still unnamed: keep trying
+    assert guard.unnamed and not retry.is_canceled()
+    endpoints["/robot_1/control"] = []  # it left before its name came
+    guard._retry()
+    assert not guard.unnamed and retry.is_canceled() and guard.foreign == 0
+    # an owner whose name arrives late: known as the owner, and the retries stop
+    late = SimpleNamespace(node_name="_NODE_NAME_UNKNOWN_", node_namespace="", endpoint_gid=[8])
+    endpoints["/robot_1/control"] = [late]
+    guard.check()
+    assert guard.unnamed and not retry.is_canceled()
+    late.node_name, late.node_namespace = "controller", "/robot_1"
+    guard._retry()
+    assert not guard.unnamed and retry.is_canceled() and guard.foreign == 0
+
+
 def test_the_timer_looks_at_a_budget_of_topics_per_tick_in_turn(monkeypatch):
     from types import SimpleNamespace
 

@@ -161,6 +161,11 @@ class PublisherGuard:
         except Exception:  # the context is shutting down
             return
         self.counts[topic] = len(infos)
+        # an endpoint that left before its node name arrived is not waited for any more
+        # (the retry would otherwise read this topic every RETRY_PERIOD for the whole run)
+        present = {bytes(info.endpoint_gid) for info in infos}
+        for key in [k for k in self.unnamed if k[0] == topic and k[1] not in present]:
+            del self.unnamed[key]
         for info in infos:
             gid = bytes(info.endpoint_gid)
             key = (topic, gid)
@@ -179,6 +184,7 @@ class PublisherGuard:
                 if name == owner and topic not in self.owner_gid:
                     self.owner_gid[topic] = gid
                     self.known.add(key)
+                    self.unnamed.pop(key, None)  # its name came: no more retries for it
                     continue
                 why = "a second publisher under the owner's name" if name == owner else "not"
             self.known.add(key)
