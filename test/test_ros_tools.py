@@ -143,6 +143,34 @@ def test_launch_records_a_bag_that_formation_analyze_reads(tmp_path):
         assert (tmp_path / "analysis" / name).is_file(), name
 
 
+def _niceness(pid: int) -> int:
+    return int((Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[16])
+
+
+def test_launch_in_real_time_starts_the_visualizer_at_its_niceness(tmp_path):
+    """``mode:=realtime``: the visualizer runs at ``VIEWER_NICE`` (the launch file's
+    ``prefix``), every other process at the launch's own niceness; the run ends by itself."""
+    from formation_control.contract.processes import VIEWER_NICE
+
+    log = tmp_path / "launch.log"
+    proc = _start(_launch("mode:=realtime", "duration:=2"), _env(), log, cwd=tmp_path)
+    try:
+        assert _wait_for(log, r"graph complete", 120), log.read_text()[-3000:]
+        started = dict(
+            re.findall(r"\[INFO\] \[([\w+-]+)-\d+\]: process started with pid \[(\d+)\]",
+                       log.read_text())
+        )  # fmt: skip
+        nice = {name: _niceness(int(pid)) for name, pid in started.items()}
+        rc = proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            _kill_group(proc)
+    base = os.nice(0)
+    assert nice.pop("visualizer") == min(base + VIEWER_NICE, 19), nice
+    assert len(nice) == 6 and set(nice.values()) == {base}, nice  # 4 robots, exosystem, supervisor
+    assert rc == 0, log.read_text()[-3000:]
+
+
 def test_launch_exits_nonzero_naming_a_killed_robot(tmp_path):
     log = tmp_path / "launch.log"
     proc = _start(_launch("duration:=60"), _env(), log, cwd=tmp_path)
