@@ -531,7 +531,13 @@ def test_recorder_subprocess_signal(tmp_path, sig):
         text=True,
         timeout=60,
     )
-    assert pub.returncode == 0, pub.stderr
+    if pub.returncode != 0:  # the publisher never saw the recorder's subscriptions: why
+        alive = rec.poll() is None
+        rec.kill()
+        raise AssertionError(
+            f"{pub.stderr}\nrecorder {'still running' if alive else f'exited {rec.returncode}'}"
+            f", its output:\n{rec.communicate(timeout=10)[0][-3000:]}"
+        )
     assert rec.poll() is None, "recorder stopped although stop_on_finished is false"
     t0 = time.monotonic()
     rec.send_signal(sig)
