@@ -202,7 +202,9 @@ def test_full_disk_stops_recording_and_closes_the_bag(publisher, small_fs):
     meta = _metadata(bag)
     assert "below the reserve" in meta["custom_data"]["recording_stopped"]
     stamps = _stamps(find_mcap(bag))
-    assert len(stamps) == meta["message_count"] > 1000 and _consecutive(stamps)
+    assert len(stamps) == meta["message_count"] > 1000
+    gaps = [(i, a, b) for i, (a, b) in enumerate(zip(stamps, stamps[1:])) if b != a + 1]
+    assert _consecutive(stamps), f"gaps (index, stamp, next stamp): {gaps[:10]}; {log[-2000:]}"
     st = os.statvfs(small_fs)
     assert st.f_bavail * st.f_frsize > 2**20  # the reserve was kept
     print(f"\nfull disk: {len(stamps)} messages in a closed bag; {errors[0].strip()}")
