@@ -230,6 +230,56 @@ def test_a_node_is_seen_while_any_node_of_its_process_is():
     assert overdue(own, 10.0, 1.5, (), instance)[0] == "/robot_1/plant"
 
 
+def test_an_exited_process_is_named_first_and_one_held_up_later():
+    from formation_control.contract.fleet import HEARD, STALL_GRACE, overdue
+
+    proc = {"/robot_1/plant": "robot_1", "/robot_2/plant": "robot_2", "/exo": "exo"}
+    # robot_1 stopped reporting first (held up by robot_2's loss); robot_2 was killed
+    seen = {"/robot_1/plant": 8.3, "/robot_2/plant": 8.5, "/exo": 9.9}
+    assert overdue(seen, 9.8, 1.5, (), proc) == ["/robot_1/plant"]  # silence alone
+    held = {"/robot_1/plant": True, "/robot_2/plant": False}
+    # seen from this machine: the exited process is named at HEARD s of silence ...
+    assert overdue(seen, 8.5 + HEARD, 1.5, (), proc, held) == ["/robot_2/plant"]
+    assert overdue(seen, 8.5 + HEARD - 0.01, 1.5, (), proc, held) == []
+    # ... first, and the living one only STALL_GRACE s after the timeout
+    assert overdue(seen, 9.8, 1.5, (), proc, held) == ["/robot_2/plant"]
+    late = 8.3 + 1.5 + STALL_GRACE
+    assert overdue(seen, late, 1.5, (), proc, held) == ["/robot_2/plant", "/robot_1/plant"]
+    assert overdue(seen, late, 1.5, {"/robot_2/plant"}, proc, held) == ["/robot_1/plant"]
+    # an exited process is named even while nobody else is heard; unknown: as before
+    assert overdue(seen, 12.0, 5.0, (), proc, held) == ["/robot_2/plant"]
+    assert overdue(seen, 9.8, 1.5, (), proc, {"/robot_2/plant": None}) == ["/robot_1/plant"]
+
+
+def test_process_alive_tells_an_exited_process_from_a_running_one():
+    from formation_control.contract import fleet
+
+    host, pid, start = fleet.this_process()
+    assert host and pid > 0 and start > 0
+    assert fleet.process_alive(host, pid, start) is True
+    child = subprocess.Popen(["sleep", "60"])
+    try:
+        state = fleet._pid_state(child.pid)
+        assert state is not None
+        where = (host, child.pid, state[1])
+        assert fleet.process_alive(*where) is True
+        child.send_signal(signal.SIGSTOP)  # stopped: held up, not gone
+        assert fleet.process_alive(*where) is True
+        child.kill()
+        end = time.monotonic() + 5
+        while fleet.process_alive(*where) and time.monotonic() < end:
+            time.sleep(0.01)
+        assert fleet.process_alive(*where) is False  # a zombie, not reaped yet
+        assert child.poll() is not None
+        assert fleet.process_alive(*where) is False  # reaped
+    finally:
+        child.kill()
+        child.wait()
+    assert fleet.process_alive(host, pid, start + 1) is False  # the pid, a later process
+    assert fleet.process_alive("another-boot/pid:[1]", pid, start) is None  # not seen here
+    assert fleet.process_alive("", 0, 0) is None  # a status without it
+
+
 def test_robot_with_another_K_Z_is_refused_with_one_line(fleet, tmp_path):
     text = SCENARIO.read_text()
     other = tmp_path / "k40.yaml"
@@ -313,6 +363,32 @@ def test_watchdog_ends_a_lockstep_run_naming_the_killed_robot(
     assert 0.0 < cov["analysed_until"] < 30.0, cov
     # the others stop on the aborted phase
     for name in (*others, "exosystem"):
+        assert f.wait(name, 30) == 1, name
+
+
+def test_watchdog_names_the_killed_robot_not_a_neighbour_held_up_at_its_loss(fleet, tmp_path):
+    """A neighbour of the killed robot stops reporting just before it (once seen in CI
+    for 3 s, inside the transport): emulated by SIGSTOP 0.3 s before the SIGKILL."""
+    f = fleet(mode="lockstep", duration=30.0, bag=tmp_path / "bag")
+    f.start_all()
+    _started(f)
+    time.sleep(2.0)
+    f.procs["robot_1"].send_signal(signal.SIGSTOP)
+    try:
+        time.sleep(0.3)
+        f.procs["robot_2"].kill()
+        killed_at = time.time()
+        named = f.supervisor_line(r"watchdog: robot_\d stopped", 10)
+        assert named is not None, f.log("supervisor")[-3000:]
+        assert named[1].startswith("watchdog: robot_2 stopped"), named
+        assert "its process has exited" in named[1], named
+        assert named[0] - killed_at < 2.0, (named, killed_at)
+    finally:
+        f.procs["robot_1"].send_signal(signal.SIGCONT)
+    assert f.wait("supervisor", 30) == 1
+    sup = _error_lines(f.log("supervisor"))
+    assert len(sup) == 1 and "robot_2" in sup[0] and "robot_1" not in sup[0], sup
+    for name in ("robot_1", "robot_3", "robot_4", "exosystem"):
         assert f.wait(name, 30) == 1, name
 
 

@@ -22,11 +22,17 @@
   restarted process on ``/formation/rejoin`` (:class:`Rejoin`, latched), with
   its own run time, on which the restarted process sets its clock.  Only a
   process that joins a running real-time run subscribes to it.
+* A status also says where its process runs (:func:`this_process`: the
+  kernel's boot and PID namespace, the pid and its start), so that a watcher on
+  the same machine can tell a process that died (:func:`process_alive`) from
+  one that is only held up: a neighbour of a killed process can stop reporting
+  for a while itself (seen for 3 s, inside the transport, in a lockstep run).
 """
 
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Collection
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -48,6 +54,8 @@ __all__ = [
     "fleet_nodes",
     "overdue",
     "process_last_seen",
+    "this_process",
+    "process_alive",
     "EXOSYSTEM_PROCESS",
 ]
 
@@ -56,6 +64,9 @@ HEARTBEAT_PERIOD = 0.25  # s between two status reports of a node
 WATCHDOG_TIMEOUT = 1.5  # s of silence after which the supervisor names a node
 WATCHDOG_PERIOD = 0.1  # s between two looks of the supervisor's watchdog
 HEARD = 2 * HEARTBEAT_PERIOD  # s: the watchdog hears a node that reported this recently
+#: s more of silence before a process seen alive on the watcher's machine is named: it is
+#: held up, maybe by the loss of another, which is named first (within 2 s of stopping)
+STALL_GRACE = 0.4
 CLOCK_OFFSET_WARN = 0.5  # s: a node warns when its clock and the supervisor's differ more
 #: the detail of a ``waiting`` status that asks the supervisor for the rejoin hand-over
 REJOIN_DETAIL = "rejoin: the robot's checkpoint"
@@ -87,6 +98,9 @@ class Status(_Json):
     k: int = -1  # the node's step
     detail: str = ""  # what it waits for, or why it refused
     instance: str = ""  # this process's start (random): a restart is a new instance
+    host: str = ""  # where the process runs (:func:`this_process`; empty: unknown)
+    pid: int = 0
+    pid_start: int = 0  # the process's start time in the kernel's clock ticks
 
     @classmethod
     def from_json(cls, text: str) -> Status | None:
@@ -115,6 +129,45 @@ class Rejoin(_Json):
     run_time: float  # the supervisor's run time when it sent this [s]
     checkpoint: str = ""  # Checkpoint JSON; empty: none yet (start from the initial state)
     instance: str = ""  # the Status.instance it answers
+
+
+def _host_key() -> str:
+    """This kernel's boot and PID namespace: two processes with the same key see each
+    other's pids (``""`` where that cannot be read, e.g. not Linux)."""
+    try:
+        with open("/proc/sys/kernel/random/boot_id") as f:
+            boot = f.read().strip()
+        return f"{boot}/{os.readlink('/proc/self/ns/pid')}"
+    except OSError:
+        return ""
+
+
+def _pid_state(pid: int) -> tuple[str, int] | None:
+    """``(state letter, start time in clock ticks)`` of process ``pid``, or ``None``."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return fields[0], int(fields[19])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def this_process() -> tuple[str, int, int]:
+    """``(host, pid, pid_start)`` of the calling process, for :class:`Status`."""
+    host = _host_key()
+    got = _pid_state(os.getpid()) if host else None
+    return (host, os.getpid(), got[1]) if got is not None else ("", 0, 0)
+
+
+def process_alive(host: str, pid: int, pid_start: int) -> bool | None:
+    """Whether the process of a status (:func:`this_process`'s triple) still runs:
+    ``None`` when the watcher cannot see it (another machine or PID namespace, or an
+    old status without it); ``False`` when it has exited or is a zombie (killed, not
+    yet reaped), or its pid now belongs to a later process."""
+    if not host or not pid or host != _host_key():
+        return None
+    got = _pid_state(pid)
+    return got is not None and got[1] == pid_start and got[0] not in ("Z", "X")
 
 
 def fleet_nodes(sc: Scenario) -> dict[str, str]:
@@ -149,6 +202,7 @@ def overdue(
     timeout: float,
     named: Collection[str] = (),
     process_of: dict[str, str] | None = None,
+    alive: dict[str, bool | None] | None = None,
 ) -> list[str]:
     """Nodes to name as silent: their last status arrived ``timeout`` s or more before
     ``now``, they are not in ``named`` yet, and the watcher still hears the others.
@@ -160,14 +214,27 @@ def overdue(
     after a peer was killed), and the statuses queued meanwhile come first.  Only when
     nobody has been heard for ``2 * timeout`` s (the others' host gone) are the silent
     named anyway.
-    The longest silent comes first (a killed robot before a neighbour held up by its
-    loss)."""
+
+    ``alive`` (:func:`process_alive` of a node's process; missing or ``None``: not
+    known) sharpens this where the watcher can see the process: one that has exited is
+    named once it has been silent :data:`HEARD` s (or ``timeout``, if shorter), heard or
+    not; one that still runs is
+    held up, not stopped, and is named only after :data:`STALL_GRACE` s more.
+    The exited come first, then the longest silent (a killed robot before a neighbour
+    held up by its loss)."""
     proc = process_of or {n: n for n in last_seen}
-    late = [(t, n) for n, t in last_seen.items() if n not in named and now - t >= timeout]
+    state = alive or {}
     out = []
-    for _, n in sorted(late):
+    for t, n in sorted((t, n) for n, t in last_seen.items() if n not in named):
+        quiet = now - t
+        if state.get(n) is False:
+            if quiet >= min(HEARD, timeout):
+                out.append(n)
+            continue
+        if quiet < timeout + (STALL_GRACE if state.get(n) else 0.0):
+            continue
         others = [u for m, u in last_seen.items() if proc.get(m, m) != proc.get(n, n)]
         heard = max(others, default=-float("inf"))
         if now - heard < HEARD or now - heard >= 2 * timeout:
             out.append(n)
-    return out
+    return sorted(out, key=lambda n: state.get(n) is not False)

@@ -18,6 +18,7 @@ the parameters it declares are :mod:`.params`.
 
 from __future__ import annotations
 
+import os
 import time
 import uuid
 from collections.abc import Callable
@@ -35,6 +36,7 @@ from formation_control.contract.fleet import (
     Checkpoint,
     Rejoin,
     Status,
+    this_process,
 )
 from formation_control.contract.schedule import Schedule
 from formation_control.contract.topics import (
@@ -66,6 +68,18 @@ WAIT_LOG_PERIOD = 3.0  # s between "waiting for ..." lines before the start
 #: start callback can run well after its process-mates' (one executor thread), and a
 #: plant and a controller on different step 0s see each other's data that much older.
 _STARTS: dict[float, tuple[float, float]] = {}
+
+
+def _where() -> tuple[str, int, int]:
+    """This process's :func:`~formation_control.contract.fleet.this_process` (read once
+    per pid: a forked child reads its own)."""
+    pid = os.getpid()
+    if _WHERE.get("pid") != pid:
+        _WHERE.update(pid=pid, where=this_process())
+    return _WHERE["where"]
+
+
+_WHERE: dict = {}
 
 
 def fleet_mismatch(sc: Scenario, sch: Schedule) -> str | None:
@@ -160,7 +174,7 @@ class FormationNode(Node):
         if self.failure is not None:
             detail = self.failure[1]
         name = self.get_fully_qualified_name()
-        st = Status(name, self.process, self.fleet_state, self.k, detail, INSTANCE)
+        st = Status(name, self.process, self.fleet_state, self.k, detail, INSTANCE, *_where())
         self.pub_status.publish(String(data=st.to_json()))
 
     k = -1  # the node's step (subclasses keep their own)

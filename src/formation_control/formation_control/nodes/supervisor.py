@@ -26,7 +26,11 @@
    instance, itself included) has reported for ``watchdog_timeout`` s is named
    (its process, its last step), the longest silent first, and only while
    other processes are heard: while nobody is, the statuses queued meanwhile
-   come first (``contract.fleet.process_last_seen``, ``overdue``).
+   come first (``contract.fleet.process_last_seen``, ``overdue``).  Where this
+   machine runs the process (the status says where: ``process_alive``), one
+   that has exited is named first, after 0.5 s of silence, and one that still
+   runs, only held up (a neighbour of a killed process can be), 0.4 s later
+   than the others.
    Lockstep: the run cannot go on —
    phase ``aborted`` (the recorder closes the bag, the nodes exit), one error
    line, exit 1.  Real time: a warning, the others go on; a restarted robot
@@ -50,6 +54,7 @@ from std_msgs.msg import Float64MultiArray, String
 
 from formation_control.contract.fleet import (
     EXOSYSTEM_PROCESS,
+    HEARD,
     REJOIN_DETAIL,
     WATCHDOG_PERIOD,
     WATCHDOG_TIMEOUT,
@@ -57,6 +62,7 @@ from formation_control.contract.fleet import (
     Status,
     fleet_nodes,
     overdue,
+    process_alive,
     process_last_seen,
 )
 from formation_control.contract.processes import GROUP_SEPARATOR
@@ -281,20 +287,30 @@ class SupervisorNode(FormationNode):
         )
         # a process instance is the unit that stops (several robots may share one)
         instance = {node: st.instance or self.fleet[node] for node, (st, _) in self.status.items()}
-        for node in overdue(last_seen, now, self.watchdog_timeout, self.silent, instance):
+        # where the watcher sees a quiet process: has it exited, or is it held up?
+        alive = {
+            node: process_alive(st.host, st.pid, st.pid_start)
+            for node, (st, _) in self.status.items()
+            if now - last_seen[node] >= HEARD and node not in self.silent
+        }
+        for node in overdue(last_seen, now, self.watchdog_timeout, self.silent, instance, alive):
             st, t = self.status[node][0], last_seen[node]
             self.silent[node] = now
             process = self.fleet[node]
             # the robots of its process instance (one, or several in one process)
             mates = [n for n in self.fleet if instance.get(n) == instance[node]]
             label = GROUP_SEPARATOR.join(dict.fromkeys(self.fleet[n] for n in mates))
-            what = f"{node} ({label}) has not reported for {now - t:.1f} s (last at step {st.k})"
+            gone = "; its process has exited" if alive.get(node) is False else ""
+            what = (
+                f"{node} ({label}) has not reported for {now - t:.1f} s (last at step {st.k})"
+                + gone
+            )
             if self.started and self.schedule.mode == "lockstep":
                 names = ", ".join([node] + [n for n in mates if n != node])
                 self.abort(
                     1,
                     f"watchdog: {label} stopped ({names} silent for {now - t:.1f} s, last at "
-                    f"step {st.k}); a lockstep run cannot go on without it",
+                    f"step {st.k}{gone}); a lockstep run cannot go on without it",
                 )
                 return
             if process not in self.lost:
