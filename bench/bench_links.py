@@ -6,9 +6,10 @@ Every process in its own network namespace behind the user-space switch
 delay (default 0, 2, 5, 20 ms) and loss (default 0, 1 %) it prints
 
 * lockstep at the scenario's rate, without the recorder, with each Fast DDS
-  profile of ``--profiles`` (the package's default and the one for lossy
-  links): the real-time factor (simulated seconds per wall second between
-  the supervisor's "graph complete" and "finished") and steps per round trip
+  profile of ``--profiles`` (the package's default, the real-time one for lossy
+  links and the lockstep one for lossy links): the real-time factor (simulated
+  seconds per wall second between the supervisor's "graph complete" and
+  "finished") and steps per round trip
   (steps/s × 2 × delay), and
 * real time at each ``--rates`` (default 1000 and 200 Hz): the formation
   error ‖z̃‖ from the bag at a few times (``--times``, default 5 s, 14.9 s
@@ -124,7 +125,9 @@ def main(argv=None) -> int:
     p.add_argument("--lockstep-duration", type=float, default=1.0, help="simulated s")
     p.add_argument("--duration", type=float, default=20.0, help="real-time runs, s")
     p.add_argument("--times", type=_floats, default=[5.0, 14.9], help="plus the end")
-    p.add_argument("--profiles", default="default,links", help="lockstep Fast DDS profiles")
+    p.add_argument(
+        "--profiles", default="default,links,links-lockstep", help="lockstep Fast DDS profiles"
+    )
     p.add_argument("--realtime-profile", default="links", help="real-time Fast DDS profile")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--timeout", type=float, default=600.0)

@@ -52,6 +52,7 @@ __all__ = [
 HERE = Path(__file__).resolve().parent
 LINKEMU = HERE / "linkemu.py"
 LINKS_PROFILE = "fastdds_profile_links.xml"
+LINKS_LOCKSTEP_PROFILE = "fastdds_profile_links_lockstep.xml"
 GRACE = 3.0  # s between SIGINT and SIGKILL of the remaining processes
 _LOG_TIME = re.compile(r"\[(\d+\.\d+)\] \[[^\]]*supervisor[^\]]*\]: (.*)")
 
@@ -73,10 +74,14 @@ def namespaces_available() -> str | None:
 
 
 def profile_path(profile: str) -> str:
-    """The Fast DDS profile file of ``"default"``, ``"links"`` or a path."""
+    """The Fast DDS profile file of ``"default"``, ``"links"``, ``"links-lockstep"`` or a path."""
     from formation_control.nodes.common import FASTDDS_PROFILE
 
-    named = {"default": FASTDDS_PROFILE, "links": FASTDDS_PROFILE.with_name(LINKS_PROFILE)}
+    named = {
+        "default": FASTDDS_PROFILE,
+        "links": FASTDDS_PROFILE.with_name(LINKS_PROFILE),
+        "links-lockstep": FASTDDS_PROFILE.with_name(LINKS_LOCKSTEP_PROFILE),
+    }
     return str(named.get(profile, profile))
 
 
@@ -234,7 +239,8 @@ def run_fleet(
     """One run across namespaces; ``delay`` [s] one-way, ``loss`` per frame copy.
 
     ``profile``: ``"default"`` (the package's profile), ``"links"``
-    (``fastdds_profile_links.xml``) or a file, given to every process as
+    (``fastdds_profile_links.xml``), ``"links-lockstep"``
+    (``fastdds_profile_links_lockstep.xml``) or a file, given to every process as
     ``FASTRTPS_DEFAULT_PROFILES_FILE``; ``None`` leaves the environment as it is.
     ``bridge``: a kernel bridge instead of the user-space switch (no delay, no loss).
     ``demo``: the hosts of :func:`demo_commands` (``formation_demo --only``, which sets
@@ -353,7 +359,9 @@ def main(argv=None) -> int:
     p.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0") or 0))
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--timeout", type=float, default=300.0)
-    p.add_argument("--profile", default=None, help="default, links or a Fast DDS XML file")
+    p.add_argument(
+        "--profile", default=None, help="default, links, links-lockstep or a Fast DDS XML file"
+    )
     p.add_argument("--bridge", action="store_true", help="kernel bridge, no delay/loss")
     p.add_argument(
         "--demo",

@@ -81,6 +81,22 @@ def test_links_profile_has_short_repair_timers_only():
     assert "fastdds_profile_links.xml" in (PKG / "setup.py").read_text()  # installed
 
 
+def test_lockstep_links_profile_repairs_sooner_still_timing_only():
+    """The profile for lockstep over lossy links: the links profile's timers, shorter.
+
+    Without them, a lost lockstep sample waits for a 10 ms heartbeat (at 2 ms one-way
+    and 1 % loss that cost 18 % of the lossless rate, docs/performance.md).
+    """
+    lockstep = FASTDDS_PROFILE.with_name("fastdds_profile_links_lockstep.xml")
+    assert _times(lockstep, "data_writer") == {
+        "heartbeatPeriod": 3_000_000,
+        "nackResponseDelay": 0,
+        "nackSupressionDuration": 3_000_000,
+    }
+    assert _times(lockstep, "data_reader") == {"heartbeatResponseDelay": 0}
+    assert "fastdds_profile_links_lockstep.xml" in (PKG / "setup.py").read_text()
+
+
 _PUBLISHER = textwrap.dedent(
     """
     import glob, os, sys, time

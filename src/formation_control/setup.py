@@ -10,7 +10,13 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*", "tests", "tests.*"]),
-    package_data={package_name: ["nodes/fastdds_profile.xml", "nodes/fastdds_profile_links.xml"]},
+    package_data={
+        package_name: [
+            "nodes/fastdds_profile.xml",
+            "nodes/fastdds_profile_links.xml",
+            "nodes/fastdds_profile_links_lockstep.xml",
+        ]
+    },
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
