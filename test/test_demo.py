@@ -255,6 +255,26 @@ def test_bag_counts_match_published(lockstep_run):
 
 
 @needs_nodes
+def test_the_view_draws_every_log_period_from_the_log_rate_odometry(lockstep_run):
+    """The visualizer reads ``/robot_i/odom/view`` (the plants' first odometry of each log
+    period), not every step's odometry, and still draws one frame per log period from
+    step 0 (each plant waits for it at the start barrier)."""
+    from formation_control.bag.reader import read_run
+    from formation_control.core.scenario import load_scenario
+
+    out, proc = lockstep_run
+    assert proc.returncode == 0, _fail_msg(proc, out)
+    sc = load_scenario(SCENARIO)
+    n_log = int(round(SHORT * sc.log_rate)) + 1
+    log = (out / "logs" / "visualizer.err").read_text(errors="replace")
+    assert f"shutdown: {n_log} frames" in log, log[-2000:]
+    # the view is not recorded; the frames are (from when the recorder matched the viewer)
+    counts = read_run(out / "bag")["counts"]
+    assert not [t for t in counts if t.endswith("/odom/view")], counts
+    assert 0 < counts.get("/formation/markers", 0) <= n_log, counts
+
+
+@needs_nodes
 def test_several_robots_per_process_change_nothing_in_the_run(ros_env, tmp_path):
     """--robots-per-process 3: processes robot_1+robot_2+robot_3 and robot_4 (a group and
     a single robot), the same topics, the same bag counts, the same run as the reference."""

@@ -170,6 +170,27 @@ def test_controller_subscriptions_from_live_graph(run):
         probe.destroy_node()
 
 
+def test_the_visualizer_reads_the_log_rate_view_of_the_odometry(run):
+    """A viewer takes ``/robot_i/odom/view`` (one message per log period), never the
+    per-step odometry, and only a run with a viewer waits for it there."""
+    from formation_control.contract.topics import expected_subscribers, topic_odom_view
+    from formation_control.nodes.visualizer import VisualizerNode
+
+    sc, _, _, _ = run
+    views = {topic_odom_view(r.name) for r in sc.robots}
+    viewer = VisualizerNode(scenario=sc)
+    try:
+        topics = {s.topic_name for s in viewer.subscriptions}
+    finally:
+        viewer.destroy_node()
+    assert views <= topics and not [t for t in topics if t.endswith("/odom")], topics
+    with_view = expected_subscribers(sc, recorder=True, visualizer=True)
+    without = expected_subscribers(sc, recorder=True)
+    assert {t: with_view[t] for t in views} == dict.fromkeys(views, 1)
+    assert not views & set(without)
+    assert {t: n for t, n in with_view.items() if t not in views} == without
+
+
 # ------------------------------------------------------------- (c) malformed data
 def test_malformed_messages_dropped(run):
     import rclpy

@@ -51,6 +51,7 @@ __all__ = [
     "FRAME_WORLD",
     "PHASES",
     "topic_odom",
+    "topic_odom_view",
     "topic_control",
     "topic_disturbance",
     "topic_estimates",
@@ -132,6 +133,12 @@ def topic_odom(name: str) -> str:
     return f"/{name}/odom"
 
 
+def topic_odom_view(name: str) -> str:
+    """Robot ``name``'s odometry at the log rate, for viewers (the first step of each
+    log period that the plant publishes: every one in lockstep)."""
+    return f"/{name}/odom/view"
+
+
 def topic_control(name: str) -> str:
     return f"/{name}/control"
 
@@ -188,6 +195,14 @@ TOPICS: tuple[TopicSpec, ...] = (
         "plant i",
         "controller i, plants owning an edge with i, recorder",
         True,
+    ),
+    TopicSpec(
+        re.compile(r"^/robot_\w+/odom/view$"),
+        ODOM,
+        QOS_VIEW,
+        "plant i (log rate)",
+        "visualizer",
+        False,
     ),
     TopicSpec(
         re.compile(r"^/formation/edge_\d+$"),
@@ -315,8 +330,8 @@ def publisher_node(sc: Scenario, topic: str) -> str | None:
     """The one node that publishes ``topic`` in a run of ``sc`` (the ``publisher`` column
     of :data:`TOPICS`), or ``None`` for a topic that no formation node reads.
 
-    Per-step topics and estimates: plant i (odom, edges it is the positive end
-    of), controller i (control, estimates, checkpoints), the exosystem
+    Per-step topics and estimates: plant i (odom and its log-rate view, edges it
+    is the positive end of), controller i (control, estimates, checkpoints), the exosystem
     (disturbances); the schedule, the phase, ``/clock`` and the rejoin hand-overs:
     the supervisor.  The recorder and the visualizer only read these topics.
     ``/formation/status`` has a writer per node: ``None``.
@@ -329,7 +344,7 @@ def publisher_node(sc: Scenario, topic: str) -> str | None:
             return node_path(NODE_PLANT, f"/{sc.robots[int(g.positive[l])].name}")
     for r in sc.robots:
         ns = f"/{r.name}"
-        if topic == topic_odom(r.name):
+        if topic in (topic_odom(r.name), topic_odom_view(r.name)):
             return node_path(NODE_PLANT, ns)
         if topic in (topic_control(r.name), topic_estimates(r.name), topic_checkpoint(r.name)):
             return node_path(NODE_CONTROLLER, ns)
@@ -352,16 +367,17 @@ def expected_subscribers(
 
     With ``intra_process`` a robot's own odom and control and the edges it owns
     reach its other node in-process, so they have one DDS subscriber fewer.  The
-    visualizer reads every odom: counted when it runs, a matched visualizer could
-    otherwise stand in for a neighbour's plant that has not matched yet, and the
-    plant would miss step 0 (a lockstep run then never starts).
+    visualizer reads only the log-rate views of the odometry (``topic_odom_view``);
+    when it runs (``visualizer``) each plant waits for it there, so that the view
+    starts at step 0 too, and otherwise nobody waits for a viewer.
     """
     rec = 1 if recorder else 0
-    vis = 1 if visualizer else 0
     own = 0 if intra_process else 1
     out: dict[str, int] = {}
     for i, r in enumerate(sc.robots):
-        out[topic_odom(r.name)] = own + len(odom_readers(sc, i)) + rec + vis
+        out[topic_odom(r.name)] = own + len(odom_readers(sc, i)) + rec
+        if visualizer:
+            out[topic_odom_view(r.name)] = 1
         out[topic_control(r.name)] = own + rec
         out[topic_disturbance(r.name)] = 1 + rec
         out[topic_estimates(r.name)] = 1 + rec  # supervisor (+ recorder)

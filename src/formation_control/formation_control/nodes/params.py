@@ -27,8 +27,8 @@ PARAMS = {
     "expect_recorder": (False, "wait for formation_recorder's subscriptions at the start barrier"),
     "expect_visualizer": (
         False,
-        "count formation_visualizer's odom subscriptions at the start barrier (it reads every "
-        "robot's odom; without this a neighbour's plant could be taken for matched)",
+        "wait for formation_visualizer's subscriptions of the odometry's log-rate view at the "
+        "start barrier (its frames then start at step 0)",
     ),
     "intra_process": (
         True,

@@ -1,7 +1,8 @@
 """Plant node of one robot: RK4 steps of (2) and the edges whose positive end it is.
 
-``/<robot_id>/plant`` (:class:`PlantNode`) publishes ``/robot_i/odom`` and, for
-every edge l whose positive end is i, ``/formation/edge_l`` with ``z_l = r_i - r_j``
+``/<robot_id>/plant`` (:class:`PlantNode`) publishes ``/robot_i/odom`` (and the first
+of each log period also on ``/robot_i/odom/view``, for viewers) and, for every edge l
+whose positive end is i, ``/formation/edge_l`` with ``z_l = r_i - r_j``
 (eq. (5)) from its own state and robot j's odometry.  How it steps is one of two
 strategies behind the same interface (``on_control``, ``on_disturbance``,
 ``on_neighbour``, ``start``):
@@ -25,17 +26,20 @@ from formation_control.contract.timing import step_index
 from formation_control.contract.topics import (
     FRAME_WORLD,
     NODE_PLANT,
+    QOS_VIEW,
     frame_base,
     frame_front,
     topic_control,
     topic_disturbance,
     topic_edge,
     topic_odom,
+    topic_odom_view,
 )
 from formation_control.core import kernel
 from formation_control.core.scenario import Scenario
 
 from . import conversions as cv
+from .common import qos_profile
 from .conversions import OdomSample, WrenchSample
 from .robot_base import QOS, RobotNode
 
@@ -61,6 +65,13 @@ class PlantNode(RobotNode):
         self.names = [r.name for r in self.sc.robots]
         self.d_ac_all = [float(r.d_ac) for r in self.sc.robots]
         self.pub_odom = self.create_publisher(Odometry, topic_odom(name), QOS)
+        # the log-rate view for viewers: they draw a frame per log period, and taking
+        # every step's odometry cost a viewer more than drawing the frames
+        self.pub_view = self.create_publisher(
+            Odometry, topic_odom_view(name), qos_profile(QOS_VIEW)
+        )
+        self._view_period = -1  # the log period of the last view sent
+        self.barrier(self.pub_view, self.expected.get(topic_odom_view(name), 0))
         self.pub_edge = {
             l: self.create_publisher(Odometry, topic_edge(l), QOS) for l, _ in self.owned
         }
@@ -131,6 +142,10 @@ class PlantNode(RobotNode):
         data = self._odom_codec.state(self.k, self.schedule.rate, self.q, self.nu)
         if publish:
             self.pub_odom.publish(data)
+            period = self.k // self.schedule.log_every
+            if period > self._view_period:
+                self._view_period = period
+                self.pub_view.publish(data)
         if self.link is not None:
             self.link.odom(data)
 

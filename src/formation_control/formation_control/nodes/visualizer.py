@@ -11,9 +11,9 @@ steps) it publishes
   one message every ``path_period`` s (a Path carries its whole history, so one
   per log frame would make the bag grow with the square of the run's length).
 
-It reads the robots' ``/<robot>/odom`` best-effort (it never slows the run
-down) and decodes only the first message of every log period; the geometry
-comes from ``core/scene.py``.  It stops on the ``finished`` phase like the
+It reads the robots' ``/<robot>/odom/view`` (the plants publish there the
+first odometry of each log period) best-effort, so it never slows the run down;
+the geometry comes from ``core/scene.py``.  It stops on the ``finished`` phase like the
 other nodes.
 """
 
@@ -32,7 +32,7 @@ from formation_control.contract.topics import (
     FRAME_WORLD,
     QOS_VIEW,
     TOPIC_MARKERS,
-    topic_odom,
+    topic_odom_view,
     topic_path,
 )
 from formation_control.core.scenario import Scenario
@@ -140,7 +140,11 @@ class VisualizerNode(FormationNode):
         self.frames = 0
         for i, n in enumerate(self.names):
             self.create_subscription(
-                Odometry, topic_odom(n), lambda m, i=i: self._on_odom(i, m), QOS_ODOM_VIEW, raw=True
+                Odometry,
+                topic_odom_view(n),
+                lambda m, i=i: self._on_odom(i, m),
+                QOS_ODOM_VIEW,
+                raw=True,
             )
 
     def _on_odom(self, i: int, raw: bytes) -> None:
@@ -149,7 +153,7 @@ class VisualizerNode(FormationNode):
             return
         got = cv.odom_from_cdr(raw, sch.rate)
         if got is None:
-            self.drop(topic_odom(self.names[i]))
+            self.drop(topic_odom_view(self.names[i]))
             return
         k, q, _nu = got
         period = k // sch.log_every
