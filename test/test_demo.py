@@ -153,6 +153,21 @@ def _recorder_counts(out: Path) -> dict[str, int]:
     return {k.strip(): int(v) for k, v in (kv.split("=") for kv in m[-1].split(","))}
 
 
+def test_the_start_up_cpu_is_read_between_the_samples_around_the_start():
+    """The demo samples the children's CPU between waits that can last a second while
+    they start; its start-up line reads the CPU at the start between the samples around
+    it (it printed the first sample, 0.00 s, when the next came after the start)."""
+    from formation_control.tools.progress import value_at
+
+    samples = [(10.0, 0.0), (12.0, 4.0), (12.5, 4.5)]
+    assert value_at(samples, 11.0) == pytest.approx(2.0)
+    assert value_at(samples, 12.25) == pytest.approx(4.25)
+    assert value_at(samples, 12.0) == 4.0
+    assert value_at(samples, 9.0) == 0.0 and value_at(samples, 13.0) == 4.5
+    assert value_at([(1.0, 3.0), (1.0, 5.0)], 1.0) == 3.0
+    assert value_at([], 1.0) is None
+
+
 # --------------------------------------------------------------------------- fixtures
 @pytest.fixture(scope="module")
 def lockstep_run(ros_env, tmp_path_factory):

@@ -61,7 +61,7 @@ from formation_control.contract.processes import (
 
 from .demo_args import DemoError, default_scenario, parse_args, validate
 from .process_group import GRACE, RECORDER_GRACE, Child, ProcessGroup, executable
-from .progress import Listener, RunProgress
+from .progress import Listener, RunProgress, value_at
 
 __all__ = [
     "main",
@@ -289,9 +289,8 @@ def run(args, scenario) -> int:
             start_at = first_clock
         startup = (start_at if start_at is not None else end) - progress.start
         wall = end - (start_at if start_at is not None else progress.start)
-        # the children's CPU at the start: the last sample taken before it
-        before = [cpu for at, cpu in cpu_samples if start_at is None or at <= start_at]
-        startup_cpu = (before or [c for _, c in cpu_samples[:1]] or [None])[-1]
+        # the children's CPU at the start (between the samples around it)
+        startup_cpu = value_at(cpu_samples, start_at if start_at is not None else end)
         group.stop()  # robots and exosystem (they may already have exited)
     finally:
         if listener is not None:

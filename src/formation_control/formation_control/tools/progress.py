@@ -3,7 +3,8 @@
 :class:`ProgressBar` is ``formation_sim``'s bar (the ``progress`` callback of
 ``simulate``); :class:`Listener` is ``formation_demo``'s rclpy listener of
 ``/clock``, ``/formation/phase`` and the start (``/formation/schedule``'s
-``start_time``) and :class:`RunProgress` its display.
+``start_time``) and :class:`RunProgress` its display; :func:`value_at` reads a
+sampled counter (the children's CPU) at an instant between two samples.
 """
 
 from __future__ import annotations
@@ -16,7 +17,23 @@ from formation_control.contract.schedule import Schedule
 from formation_control.contract.timing import stamp_seconds
 from formation_control.contract.topics import TOPIC_CLOCK, TOPIC_PHASE, TOPIC_SCHEDULE
 
-__all__ = ["ProgressBar", "RunProgress", "Listener"]
+__all__ = ["ProgressBar", "RunProgress", "Listener", "value_at"]
+
+
+def value_at(samples: list[tuple[float, float]], t: float) -> float | None:
+    """A counter sampled as ``[(time, value), ...]`` (times increasing) at time ``t``:
+    linear between the samples around ``t``, the nearest sample outside them, ``None``
+    without samples.  The demo's loop samples the children's CPU between blocking waits
+    that can last a second while they start, so the last sample before an instant can
+    be far from it."""
+    if not samples:
+        return None
+    if t <= samples[0][0]:
+        return samples[0][1]
+    for (t0, v0), (t1, v1) in zip(samples, samples[1:]):
+        if t0 <= t <= t1:
+            return v0 if t1 == t0 else v0 + (v1 - v0) * (t - t0) / (t1 - t0)
+    return samples[-1][1]
 
 
 class ProgressBar:
