@@ -273,7 +273,7 @@ def test_bag_counts_match_published(lockstep_run):
 def test_the_view_draws_every_log_period_from_the_log_rate_odometry(lockstep_run):
     """The visualizer reads ``/robot_i/odom/view`` (the plants' first odometry of each log
     period), not every step's odometry, and still draws one frame per log period from
-    step 0 (each plant waits for it at the start barrier)."""
+    step 0 (each plant waits for it at the start barrier); the bag holds every frame."""
     from formation_control.bag.reader import read_run
     from formation_control.core.scenario import load_scenario
 
@@ -283,10 +283,12 @@ def test_the_view_draws_every_log_period_from_the_log_rate_odometry(lockstep_run
     n_log = int(round(SHORT * sc.log_rate)) + 1
     log = (out / "logs" / "visualizer.err").read_text(errors="replace")
     assert f"shutdown: {n_log} frames" in log, log[-2000:]
-    # the view is not recorded; the frames are (from when the recorder matched the viewer)
+    # the view is not recorded; every frame is (the viewer holds them for the recorder)
     counts = read_run(out / "bag")["counts"]
     assert not [t for t in counts if t.endswith("/odom/view")], counts
-    assert 0 < counts.get("/formation/markers", 0) <= n_log, counts
+    assert counts.get("/formation/markers") == n_log, counts
+    every = round(0.5 * sc.log_rate)  # one path per robot every path_period (0.5 s)
+    assert {counts.get(f"/{r.name}/path") for r in sc.robots} == {(n_log - 1) // every + 1}
 
 
 @needs_nodes

@@ -123,8 +123,9 @@ QOS_STATUS = QosSpec(1, transient_local=True)
 QOS_STATUS_READER = QosSpec(100, transient_local=True)
 #: rejoin hand-overs: one per robot may be pending at once
 QOS_REJOIN = QosSpec(64, transient_local=True)
-#: the 3D view (log rate): a viewer joining late misses frames, not the run
-QOS_VIEW = QosSpec(10)
+#: the 3D view (log rate): a viewer joining late misses frames, not the run; the last
+#: ten wait for a reader that matched late (the recorder: the bag has every frame)
+QOS_VIEW = QosSpec(10, transient_local=True)
 QOS_TF = QosSpec(100)
 QOS_TF_STATIC = QosSpec(1, transient_local=True)
 

@@ -13,8 +13,10 @@ steps) it publishes
 
 It reads the robots' ``/<robot>/odom/view`` (the plants publish there the
 first odometry of each log period) best-effort, so it never slows the run down;
-the geometry comes from ``core/scene.py``.  It stops on the ``finished`` phase like the
-other nodes.
+the geometry comes from ``core/scene.py``.  In a recorded run
+(``expect_recorder``) it holds its messages, in order, until the recorder has
+matched its publishers, so the bag has the view from step 0.  It stops on the
+``finished`` phase like the other nodes.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import sys
 from geometry_msgs.msg import Point, PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -55,6 +58,8 @@ VIS_PARAMS = {
 QOS_ODOM_VIEW = QoSProfile(
     depth=100, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT
 )
+HOLD_MAX = 2000  # messages held for a recorder not matched yet (then the oldest are kept)
+HOLD_CHECK = 0.05  # s between two looks for that match while messages are held
 
 _PALETTE = [
     (0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16),
@@ -138,6 +143,11 @@ class VisualizerNode(FormationNode):
         self.samples: dict[int, dict[int, tuple]] = {}  # log period -> robot -> q
         self.last_period = -1
         self.frames = 0
+        # with a recorder, the view waits (serialized, in order) until the recorder has
+        # matched it, so that the bag holds it from step 0: nobody waits for a viewer's
+        # publishers at the start barrier
+        self._held: list[tuple[object, bytes]] = []
+        self._hold_timer = None
         for i, n in enumerate(self.names):
             self.create_subscription(
                 Odometry,
@@ -176,7 +186,7 @@ class VisualizerNode(FormationNode):
         stamp = cv.step_to_time(k, self.schedule.rate)
         q = np.array([per[i][1] for i in range(len(self.names))])
         s = scene(self.sc, q)
-        self.pub_markers.publish(scene_markers(self.sc, s, stamp))
+        self._send(self.pub_markers, scene_markers(self.sc, s, stamp))
         self.frames += 1
         if (self.frames - 1) % self.path_every:
             return
@@ -190,7 +200,33 @@ class VisualizerNode(FormationNode):
             if len(path.poses) > self.max_poses:
                 del path.poses[0]
             path.header.stamp = stamp
-            self.pub_paths[i].publish(path)
+            self._send(self.pub_paths[i], path)
+
+    def _send(self, pub, msg) -> None:
+        """Publish ``msg``, or hold it (serialized: a path grows in place) while a
+        recorder that this run expects has not matched the view yet."""
+        if not self.expect_recorder or (not self._held and self._view_matched()):
+            pub.publish(msg)
+            return
+        if len(self._held) < HOLD_MAX:
+            self._held.append((pub, serialize_message(msg)))
+        if self._hold_timer is None:
+            self._hold_timer = self.create_timer(HOLD_CHECK, self._flush, clock=self._steady)
+        self._flush()
+
+    def _view_matched(self) -> bool:
+        return all(p.get_subscription_count() > 0 for p in (self.pub_markers, *self.pub_paths))
+
+    def _flush(self) -> None:
+        if not self._view_matched():
+            return
+        for pub, data in self._held:
+            pub.publish(data)
+        self._held.clear()
+        if self._hold_timer is not None:
+            self._hold_timer.cancel()
+            self.destroy_timer(self._hold_timer)
+            self._hold_timer = None
 
     def report(self) -> None:
         self.get_logger().info(
