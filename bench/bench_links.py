@@ -7,7 +7,9 @@ delay (default 0, 2, 5, 20 ms) and loss (default 0, 1 %) it prints
 
 * lockstep at the scenario's rate, without the recorder, with each Fast DDS
   profile of ``--profiles`` (the package's default, the real-time one for lossy
-  links and the lockstep one for lossy links): the real-time factor (simulated
+  links and the lockstep one for lossy links) and each ``--edge-sensing`` (the
+  edge's positive end computes z_l for both controllers, or each end for its own):
+  the real-time factor (simulated
   seconds per wall second between the supervisor's "graph complete" and
   "finished") and steps per round trip
   (steps/s × 2 × delay), and
@@ -70,22 +72,26 @@ def _link(delay: float | None, loss: float) -> str:
 
 
 def lockstep_row(
-    args, delay: float | None, loss: float, profile: str, work: Path, domain: int
+    args,
+    delay: float | None,
+    loss: float,
+    profile: str,
+    sensing: str,
+    work: Path,
+    domain: int,
 ) -> str:
     """``delay=None``: the kernel bridge."""
     run = netfleet.run_fleet(
         args.scenario, work, mode="lockstep", duration=args.lockstep_duration,
         delay=delay or 0.0, loss=loss, seed=args.seed, domain=domain, record=False,
-        timeout=args.timeout, profile=profile, bridge=delay is None,
+        timeout=args.timeout, profile=profile, bridge=delay is None, edge_sensing=sensing,
     )  # fmt: skip
+    head = f"| {_link(delay, loss)} | {profile} | {sensing}"
     if not run.ok or run.rtf is None:
-        return f"| {_link(delay, loss)} | {profile} | failed {run.returncodes} | | | |"
+        return f"{head} | failed {run.returncodes} | | | |"
     steps = run.rtf * args.scenario_rate
     per_rtt = f"{steps * 2 * delay:.2f}" if delay else "-"
-    return (
-        f"| {_link(delay, loss)} | {profile} | {run.rtf:.3f} | {steps:.0f} | {per_rtt} | "
-        f"{_switch(run)} |"
-    )
+    return f"{head} | {run.rtf:.3f} | {steps:.0f} | {per_rtt} | {_switch(run)} |"
 
 
 def realtime_row(
@@ -129,6 +135,11 @@ def main(argv=None) -> int:
         "--profiles", default="default,links,links-lockstep", help="lockstep Fast DDS profiles"
     )
     p.add_argument("--realtime-profile", default="links", help="real-time Fast DDS profile")
+    p.add_argument(
+        "--edge-sensing",
+        default="positive_end,both_ends",
+        help="lockstep: who computes z_l (every node's parameter edge_sensing), each of these",
+    )
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--timeout", type=float, default=600.0)
     p.add_argument("--skip-lockstep", action="store_true")
@@ -152,15 +163,17 @@ def main(argv=None) -> int:
         work = Path(tmp)
         if not args.skip_lockstep:
             print(f"\nLockstep, {args.lockstep_duration:g} s at {args.scenario_rate:g} Hz:\n")
-            print("| one-way delay [ms] | loss | Fast DDS profile | RTF | steps/s | "
-                  "steps per RTT | switch fwd/drop, CPU |")  # fmt: skip
-            print("|---|---|---|---|---|---|---|")
+            print("| one-way delay [ms] | loss | Fast DDS profile | edge sensing | RTF | "
+                  "steps/s | steps per RTT | switch fwd/drop, CPU |")  # fmt: skip
+            print("|---|---|---|---|---|---|---|---|")
             for n, (delay, loss) in enumerate(cases):
                 for profile in args.profiles.split(","):
                     if delay is None and profile != "default":
                         continue
-                    row = lockstep_row(args, delay, loss, profile, work / f"l{n}{profile}", domain)
-                    print(row, flush=True)
+                    for sensing in args.edge_sensing.split(","):
+                        where = work / f"l{n}{profile}{sensing}"
+                        row = lockstep_row(args, delay, loss, profile, sensing, where, domain)
+                        print(row, flush=True)
         if not args.skip_realtime:
             heads = " | ".join(f"‖z̃‖ {w:g} s" for w in args.when) + " | ‖z̃‖ end"
             print(f"\nReal time, {args.duration:g} s, profile {args.realtime_profile}:\n")

@@ -86,21 +86,35 @@ def profile_path(profile: str) -> str:
 
 
 def fleet_processes(
-    scenario: Path, robots: list[str], mode: str, rate: float, duration: float, bag: Path | None
+    scenario: Path,
+    robots: list[str],
+    mode: str,
+    rate: float,
+    duration: float,
+    bag: Path | None,
+    edge_sensing: str = "positive_end",
 ) -> list:
     """The run's processes (:func:`formation_control.contract.processes.run_processes`, as
     ``formation_demo`` starts them) without the visualizer: one host each."""
     from formation_control.contract.processes import run_processes
 
     # the 3D view is not part of the exchange the links are measured on
-    return run_processes(scenario, robots, mode, rate, duration, bag, visualize=False)
+    return run_processes(
+        scenario, robots, mode, rate, duration, bag, visualize=False, edge_sensing=edge_sensing
+    )
 
 
 CORE_HOST = "core"  # with demo=True: the host of everything but the robots
 
 
 def demo_commands(
-    scenario: Path, robots: list[str], mode: str, rate: float, duration: float, out: Path
+    scenario: Path,
+    robots: list[str],
+    mode: str,
+    rate: float,
+    duration: float,
+    out: Path,
+    edge_sensing: str = "positive_end",
 ) -> dict[str, list[str]]:
     """``{host: argv}`` of a run on hosts that each start their share with
     ``formation_demo --only ... --discovery subnet``: the core host (recorder,
@@ -110,6 +124,7 @@ def demo_commands(
 
     common = ["--scenario", str(scenario), "--mode", mode, "--rate", repr(float(rate))]
     common += ["--duration", repr(float(duration)), "--discovery", "subnet", "--quiet"]
+    common += ["--edge-sensing", edge_sensing]
     shares = {CORE_HOST: "recorder,exosystem,visualizer,supervisor", **{r: r for r in robots}}
     return {
         host: executable("formation_demo") + common + ["--only", only, "--out", str(out / host)]
@@ -118,7 +133,13 @@ def demo_commands(
 
 
 def fleet_commands(
-    scenario: Path, robots: list[str], mode: str, rate: float, duration: float, bag: Path | None
+    scenario: Path,
+    robots: list[str],
+    mode: str,
+    rate: float,
+    duration: float,
+    bag: Path | None,
+    edge_sensing: str = "positive_end",
 ) -> dict[str, list[str]]:
     """``{host: argv}`` of a run: what ``formation_demo`` starts, in its order."""
     from formation_control.contract.processes import ros_arguments
@@ -126,7 +147,7 @@ def fleet_commands(
 
     return {
         p.name: executable(p.executable) + ros_arguments(p)
-        for p in fleet_processes(scenario, robots, mode, rate, duration, bag)
+        for p in fleet_processes(scenario, robots, mode, rate, duration, bag, edge_sensing)
     }
 
 
@@ -235,6 +256,7 @@ def run_fleet(
     profile: str | None = None,
     bridge: bool = False,
     demo: bool = False,
+    edge_sensing: str = "positive_end",
 ) -> FleetRun:
     """One run across namespaces; ``delay`` [s] one-way, ``loss`` per frame copy.
 
@@ -245,7 +267,8 @@ def run_fleet(
     ``bridge``: a kernel bridge instead of the user-space switch (no delay, no loss).
     ``demo``: the hosts of :func:`demo_commands` (``formation_demo --only``, which sets
     the discovery range itself) instead of one host per process; the bag and the
-    analysis are then ``out/core/``.
+    analysis are then ``out/core/``.  ``edge_sensing``: every node's parameter
+    (``contract.topics.EDGE_SENSING``).
 
     Raises ``OSError`` when the network cannot be built.  The bag is ``out/bag``,
     the processes' output ``out/logs/<host>.{out,err}``.
@@ -260,11 +283,11 @@ def run_fleet(
     bag = out / "bag" if record else None
     where = (Path(scenario).resolve(), robots, mode, rate, duration, bag)
     if demo:
-        cmds = demo_commands(*where[:5], out)
+        cmds = demo_commands(*where[:5], out, edge_sensing)
         required = tuple(cmds)  # every host's demo ends by itself
     else:
-        cmds = fleet_commands(*where)
-        required = tuple(p.name for p in fleet_processes(*where) if p.required)
+        cmds = fleet_commands(*where, edge_sensing)
+        required = tuple(p.name for p in fleet_processes(*where, edge_sensing) if p.required)
     run = FleetRun(out=out, duration=duration, required=required)
     if bridge and (delay or loss):
         raise ValueError("a bridge has no delay or loss")
@@ -364,6 +387,12 @@ def main(argv=None) -> int:
     )
     p.add_argument("--bridge", action="store_true", help="kernel bridge, no delay/loss")
     p.add_argument(
+        "--edge-sensing",
+        choices=("positive_end", "both_ends"),
+        default="positive_end",
+        help="who computes z_l for the controllers (every node's parameter edge_sensing)",
+    )
+    p.add_argument(
         "--demo",
         action="store_true",
         help="per host formation_demo --only (a core host + one per robot)",
@@ -377,6 +406,7 @@ def main(argv=None) -> int:
         run = run_fleet(
             a.scenario, a.out, a.mode, a.rate, a.duration, a.delay_ms * 1e-3, a.loss, a.seed,
             a.domain, timeout=a.timeout, profile=a.profile, bridge=a.bridge, demo=a.demo,
+            edge_sensing=a.edge_sensing,
         )  # fmt: skip
     except KeyboardInterrupt:  # the processes and the network are gone already (finally)
         return 130

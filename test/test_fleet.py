@@ -301,6 +301,20 @@ def test_robot_with_another_K_Z_is_refused_with_one_line(fleet, tmp_path):
         assert f.wait(name, 30) != 0, name
 
 
+def test_robot_with_another_edge_sensing_is_refused_with_one_line(fleet):
+    f = fleet(mode="lockstep", duration=2.0, edge_sensing="both_ends")
+    f.start_all(robot_2={"edge_sensing": None})  # the parameter's default, positive_end
+    assert f.wait("robot_2", 60) == 2
+    lines = _error_lines(f.log("robot_2"))
+    assert len(lines) == 1, f.log("robot_2")
+    assert "/robot_2/" in lines[0] and "edge_sensing 'positive_end'" in lines[0], lines
+    assert "'both_ends'" in lines[0] and "Traceback" not in f.log("robot_2")
+    assert f.wait("supervisor", 30) == 2
+    sup = _error_lines(f.log("supervisor"))
+    assert len(sup) == 1 and "edge_sensing" in sup[0], f.log("supervisor")[-2000:]
+    assert "graph complete" not in f.log("supervisor")
+
+
 def test_robot_without_a_file_runs_from_the_schedule(fleet, tmp_path):
     from test_demo import assert_csv_close
 

@@ -7,7 +7,8 @@ in them with ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` and
 ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``, so every sample crosses a link.  Checked:
 the lockstep bag, analysed by ``formation_analyze``, equals ``formation_sim
 --time sampled`` to 1e-9, over the bridge (the default Fast DDS profile) and
-over a lossy, delayed switch (``fastdds_profile_links_lockstep.xml``, fast repair), and
+over a lossy, delayed switch (``fastdds_profile_links_lockstep.xml``, fast repair, and
+``edge_sensing`` ``both_ends``), and
 the traffic went over the links (the bridge's or the switch's port counters
 against each host's kernel counters of ``eth0``); and with the hosts started as a
 user would, ``formation_demo --only <share> --discovery subnet`` per host.  Skipped,
@@ -57,19 +58,23 @@ def sampled_reference(tmp_path_factory) -> Path:
 
 
 @pytest.mark.parametrize(
-    "bridge, delay, loss, profile",
-    [(True, 0.0, 0.0, "default"), (False, 0.002, 0.01, "links-lockstep")],
+    "bridge, delay, loss, profile, sensing",
+    [
+        (True, 0.0, 0.0, "default", "positive_end"),
+        (False, 0.002, 0.01, "links-lockstep", "both_ends"),
+    ],
     ids=["bridge", "switch-2ms-1pct-loss"],
 )
 def test_lockstep_across_namespaces_is_exact(
-    bridge, delay, loss, profile, sampled_reference, tmp_path
+    bridge, delay, loss, profile, sensing, sampled_reference, tmp_path
 ):
     """A kernel bridge with the package's Fast DDS profile; the lossy switch with the
-    profile for lockstep over lossy links."""
+    profile for lockstep over lossy links and each robot sensing all its edges."""
     domain = 150 + (os.getpid() + int(loss * 100)) % 50
     run = netfleet.run_fleet(
         SCENARIO, tmp_path / "run", mode="lockstep", duration=DURATION, delay=delay,
         loss=loss, seed=7, domain=domain, timeout=240.0, profile=profile, bridge=bridge,
+        edge_sensing=sensing,
     )  # fmt: skip
     tails = "\n".join(f"--- {h}\n{run.log_tail(h)}" for h in run.returncodes)
     assert run.ok and all(rc == 0 for rc in run.returncodes.values()), (run.returncodes, tails)

@@ -93,6 +93,18 @@ def test_robots_per_process_below_one_or_not_an_integer_is_refused(k):
         run_processes(SC, ROBOTS, robots_per_process=k)
 
 
+def test_edge_sensing_goes_to_every_node_of_the_fleet():
+    procs = {p.name: p for p in run_processes(SC, ROBOTS, bag="/tmp/b", edge_sensing="both_ends")}
+    fleet = ["exosystem", *ROBOTS, "supervisor"]
+    assert all(procs[n].parameters["edge_sensing"] == "both_ends" for n in fleet)
+    for viewer in ("recorder", "visualizer"):  # neither reads an edge from a plant
+        assert "edge_sensing" not in procs[viewer].parameters
+    # the default is the parameter's own default: nothing extra on the command lines
+    assert not any("edge_sensing" in p.parameters for p in _run())
+    with pytest.raises(ValueError, match="edge sensing must be one of positive_end, both_ends"):
+        run_processes(SC, ROBOTS, edge_sensing="sideways")
+
+
 def test_the_visualizer_yields_the_cpu_in_real_time_only():
     from formation_control.contract.processes import VIEWER_NICE
 

@@ -275,6 +275,30 @@ def test_malformed_messages_dropped(run):
         ),
         (["-p", "robots:=robot_1,robot_1"], "'robot_1' twice"),
         (
+            [
+                "-p",
+                "robot_id:=robot_1",
+                "-p",
+                "scenario:=config/paper_scenario.yaml",
+                "-p",
+                "edge_sensing:=sideways",
+            ],
+            "edge_sensing",
+        ),  # fmt: skip
+        (
+            [
+                "-p",
+                "robot_id:=robot_1",
+                "-p",
+                "scenario:=config/paper_scenario.yaml",
+                "-p",
+                "edge_sensing:=both_ends",
+                "-p",
+                "intra_process:=false",
+            ],
+            "needs intra_process",
+        ),  # fmt: skip
+        (
             ["-p", "robots:=robot_1,robot_9", "-p", "scenario:=config/paper_scenario.yaml"],
             "robot_9",
         ),

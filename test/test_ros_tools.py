@@ -282,21 +282,21 @@ def test_node_keyed_params_file_read_only_parameters_and_waiting_log(tmp_path):
 
 # --------------------------------------------------------------------------- hosts
 @pytest.mark.parametrize(
-    "per_process, robot_processes",
+    "per_process, robot_processes, sensing",
     [
-        (1, ["robot_1", "robot_2", "robot_3", "robot_4"]),
-        (2, ["robot_1+robot_2", "robot_3+robot_4"]),
+        (1, ["robot_1", "robot_2", "robot_3", "robot_4"], "positive_end"),
+        (2, ["robot_1+robot_2", "robot_3+robot_4"], "both_ends"),
     ],
-    ids=["one-robot-per-process", "two-robots-per-process"],
+    ids=["one-robot-per-process", "two-robots-per-process-both-ends"],
 )
 def test_a_run_split_between_the_demo_and_a_launch_equals_the_reference(
-    tmp_path, per_process, robot_processes
+    tmp_path, per_process, robot_processes, sensing
 ):
     """Two "hosts" on one machine: ``formation_demo --only`` runs the recorder, the
     exosystem and the supervisor, ``ros2 launch ... only:=`` the robots and the
-    visualizer (one robot per process, or two: ``robots_per_process:=2``); each ends
-    by itself, and the demo's analysis of the bag is the sampled reference simulation
-    to 1e-9."""
+    visualizer (one robot per process, or two: ``robots_per_process:=2``, then with
+    every robot sensing its edges, ``edge_sensing:=both_ends``); each ends by itself,
+    and the demo's analysis of the bag is the sampled reference simulation to 1e-9."""
     import sys
 
     from formation_control.tools.process_group import executable
@@ -308,7 +308,8 @@ def test_a_run_split_between_the_demo_and_a_launch_equals_the_reference(
     out = tmp_path / "supervisor_host"
     demo = _start(
         [*executable("formation_demo"), "--only", "recorder,exosystem,supervisor"]
-        + ["--discovery", "localhost", "--duration", "1", "--out", out],
+        + ["--discovery", "localhost", "--duration", "1", "--out", out]
+        + ["--edge-sensing", sensing],
         env,
         tmp_path / "demo.log",
     )
@@ -319,6 +320,7 @@ def test_a_run_split_between_the_demo_and_a_launch_equals_the_reference(
             "discovery:=localhost",
             "record:=true",  # the run is recorded (on the other host)
             "duration:=1",
+            f"edge_sensing:={sensing}",
         ),
         env,
         tmp_path / "launch.log",
@@ -373,6 +375,7 @@ def test_only_and_discovery_refuse_bad_values_in_one_line(tmp_path):
     for arg, message in [
         ("discovery:=lan", "discovery must be one of localhost, subnet, not 'lan'"),
         ("robots_per_process:=0", "robots_per_process:=0 must be an integer >= 1"),
+        ("edge_sensing:=sideways", "edge_sensing:='sideways': one of positive_end, both_ends"),
     ]:
         launch = subprocess.run(
             _launch(arg), env=_env(), capture_output=True, text=True, timeout=60

@@ -38,6 +38,11 @@ ARGUMENTS = {
         "robots per robot process; K > 1 runs K robots' nodes in one process each "
         "(named robot_1+robot_2), on the same topics",
     ),
+    "edge_sensing": (
+        "positive_end",
+        "who computes z_l for the controllers: positive_end (its plant, for both ends) or "
+        "both_ends (each end's plant for its own controller: for links with delay)",
+    ),
     "discovery": (
         "",
         "DDS discovery: localhost or subnet (other hosts); empty = the environment's "
@@ -127,7 +132,7 @@ def _launch_setup(context, *args, **kwargs):
         run_processes,
         select_processes,
     )
-    from formation_control.contract.topics import MODES
+    from formation_control.contract.topics import EDGE_SENSING, MODES
     from formation_control.core.scenario import ScenarioError, load_scenario
 
     _signal_children_directly()
@@ -147,6 +152,11 @@ def _launch_setup(context, *args, **kwargs):
     mode = cfg["mode"]
     if mode not in MODES:
         raise LaunchArgumentError(f"launch argument mode:={mode!r}: one of {', '.join(MODES)}")
+    if cfg["edge_sensing"] not in EDGE_SENSING:
+        raise LaunchArgumentError(
+            f"launch argument edge_sensing:={cfg['edge_sensing']!r}: one of "
+            f"{', '.join(EDGE_SENSING)}"
+        )
     rate = _number("rate", cfg["rate"])
     duration = _number("duration", cfg["duration"])
     record = _flag("record", cfg["record"])
@@ -171,6 +181,7 @@ def _launch_setup(context, *args, **kwargs):
         bag=bag,
         visualize=_flag("visualize", cfg["visualize"]),
         robots_per_process=int(per_process),
+        edge_sensing=cfg["edge_sensing"],
     )
     try:
         procs = select_processes(procs, cfg["only"])

@@ -53,7 +53,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .topics import MODES
+from .topics import EDGE_SENSING, MODES
 
 __all__ = [
     "DISCOVERY",
@@ -111,6 +111,7 @@ def run_processes(
     bag: str | Path | None = None,
     visualize: bool = True,
     robots_per_process: int = 1,
+    edge_sensing: str = "positive_end",
 ) -> list[Process]:
     """The processes of one run, in start order.
 
@@ -118,10 +119,15 @@ def run_processes(
     that must not exist) adds the recorder, and every node then waits for its
     subscriptions at the start barrier (``expect_recorder``).  The robots'
     names come from the scenario (``robots[*].name``); ``robots_per_process``
-    groups them (:func:`robot_groups`).
+    groups them (:func:`robot_groups`).  ``edge_sensing`` (``EDGE_SENSING``) goes
+    to every node of the fleet.
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, not {mode!r}")
+    if edge_sensing not in EDGE_SENSING:
+        raise ValueError(
+            f"edge sensing must be one of {', '.join(EDGE_SENSING)}, not {edge_sensing!r}"
+        )
     groups = robot_groups(robot_names, robots_per_process)
     record = bag is not None
     sc = str(scenario_path)
@@ -132,6 +138,8 @@ def run_processes(
         "expect_recorder": record,
         "expect_visualizer": visualize,
     }
+    if edge_sensing != "positive_end":
+        common["edge_sensing"] = edge_sensing
     sim_time = mode == "lockstep"
     out: list[Process] = []
     if record:

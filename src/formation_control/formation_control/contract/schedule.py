@@ -48,6 +48,7 @@ class Schedule:
     scenario_path: str = ""
     scenario_yaml: str = ""  # the scenario file's text, so a bag is self-contained
     scenario_digest: str = ""  # scenario_digest of the supervisor's scenario
+    edge_sensing: str = "positive_end"  # the fleet's (contract.topics.EDGE_SENSING)
 
     @classmethod
     def from_scenario(cls, sc: Scenario, mode: str, rate: float, duration: float) -> Schedule:

@@ -65,6 +65,7 @@ __all__ = [
     "edge_topics",
     "view_topics",
     "odom_readers",
+    "EDGE_SENSING",
     "expected_subscribers",
     "NODE_PLANT",
     "NODE_CONTROLLER",
@@ -75,6 +76,10 @@ __all__ = [
 ]
 
 MODES = ("lockstep", "realtime")
+#: who computes z_l (eq. (5)) for the controllers (parameter ``edge_sensing``):
+#: the plant of the edge's positive end for both ends (``/formation/edge_l``), or
+#: each end's plant for its own controller, from the other end's odometry
+EDGE_SENSING = ("positive_end", "both_ends")
 
 # message type names (ROS 2 "pkg/msg/Type")
 ODOM = "nav_msgs/msg/Odometry"
@@ -210,7 +215,7 @@ TOPICS: tuple[TopicSpec, ...] = (
         ODOM,
         QOS_DATA,
         "plant of the edge's positive end",
-        "controllers of both ends, recorder",
+        "controllers of both ends (edge_sensing both_ends: none), recorder",
         True,
     ),
     TopicSpec(
@@ -355,14 +360,27 @@ def publisher_node(sc: Scenario, topic: str) -> str | None:
 
 
 # --------------------------------------------------------------- graph counts
-def odom_readers(sc: Scenario, i: int) -> list[int]:
-    """Robots whose plant reads robot ``i``'s odom (positive ends of its negative edges)."""
+def odom_readers(sc: Scenario, i: int, edge_sensing: str = "positive_end") -> list[int]:
+    """Robots whose plant reads robot ``i``'s odom: the positive ends of its negative
+    edges, and with ``both_ends`` sensing every neighbour."""
     g = sc.graph
-    return sorted({int(g.positive[l]) for l in range(g.n_edges) if int(g.negative[l]) == i})
+    both = edge_sensing == "both_ends"
+    out = set()
+    for l in range(g.n_edges):
+        pos, neg = int(g.positive[l]), int(g.negative[l])
+        if neg == i:
+            out.add(pos)
+        elif both and pos == i:
+            out.add(neg)
+    return sorted(out)
 
 
 def expected_subscribers(
-    sc: Scenario, recorder: bool, intra_process: bool = True, visualizer: bool = False
+    sc: Scenario,
+    recorder: bool,
+    intra_process: bool = True,
+    visualizer: bool = False,
+    edge_sensing: str = "positive_end",
 ) -> dict[str, int]:
     """Minimum matched DDS subscriptions per contract topic (``+1`` each with the recorder).
 
@@ -370,18 +388,20 @@ def expected_subscribers(
     reach its other node in-process, so they have one DDS subscriber fewer.  The
     visualizer reads only the log-rate views of the odometry (``topic_odom_view``);
     when it runs (``visualizer``) each plant waits for it there, so that the view
-    starts at step 0 too, and otherwise nobody waits for a viewer.
+    starts at step 0 too, and otherwise nobody waits for a viewer.  With
+    ``both_ends`` sensing (which needs ``intra_process``) each plant reads every
+    neighbour's odom and no controller reads an edge topic.
     """
     rec = 1 if recorder else 0
     own = 0 if intra_process else 1
     out: dict[str, int] = {}
     for i, r in enumerate(sc.robots):
-        out[topic_odom(r.name)] = own + len(odom_readers(sc, i)) + rec
+        out[topic_odom(r.name)] = own + len(odom_readers(sc, i, edge_sensing)) + rec
         if visualizer:
             out[topic_odom_view(r.name)] = 1
         out[topic_control(r.name)] = own + rec
         out[topic_disturbance(r.name)] = 1 + rec
         out[topic_estimates(r.name)] = 1 + rec  # supervisor (+ recorder)
     for l in range(sc.graph.n_edges):
-        out[topic_edge(l)] = 1 + own + rec
+        out[topic_edge(l)] = (0 if edge_sensing == "both_ends" else 1 + own) + rec
     return out

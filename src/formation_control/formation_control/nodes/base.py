@@ -56,7 +56,13 @@ from formation_control.core.scenario import (
     scenario_digest,
 )
 
-from .common import check_mode, load_checked_scenario, qos_profile, resolve_rate
+from .common import (
+    check_edge_sensing,
+    check_mode,
+    load_checked_scenario,
+    qos_profile,
+    resolve_rate,
+)
 from .guard import PublisherGuard
 from .params import declare
 
@@ -119,6 +125,7 @@ class FormationNode(Node):
         self.expect_recorder = bool(self.params["expect_recorder"])
         self.expect_visualizer = bool(self.params["expect_visualizer"])
         self.intra_process = bool(self.params["intra_process"])
+        self.edge_sensing = check_edge_sensing(str(self.params["edge_sensing"]), self.intra_process)
         self.schedule: Schedule | None = None
         self.phase = ""
         self.dropped = 0
@@ -238,6 +245,12 @@ class FormationNode(Node):
         why = fleet_mismatch(self.sc, sch)
         if why is not None:
             self.refuse(why)
+            return
+        if self.FLEET and sch.edge_sensing != self.edge_sensing:  # a viewer reads no edge
+            self.refuse(
+                f"its edge_sensing {self.edge_sensing!r} is not the fleet's (the "
+                f"supervisor's) {sch.edge_sensing!r}"
+            )
             return
         if sch.mode != self.mode:
             self.get_logger().warning(

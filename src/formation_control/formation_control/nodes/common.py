@@ -16,7 +16,7 @@ from pathlib import Path
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from formation_control.contract.topics import MODES, QosSpec
+from formation_control.contract.topics import EDGE_SENSING, MODES, QosSpec
 from formation_control.core.scenario import (
     Scenario,
     ScenarioError,
@@ -85,6 +85,19 @@ def load_checked_scenario(path: str) -> Scenario:
         raise ConfigError(str(exc)) from None
     except OSError as exc:
         raise ConfigError(f"cannot read scenario {path!r}: {exc.strerror or exc}") from None
+
+
+def check_edge_sensing(value: str, intra_process: bool) -> str:
+    if value not in EDGE_SENSING:
+        raise ConfigError(
+            f"parameter 'edge_sensing' must be one of {', '.join(EDGE_SENSING)}, not {value!r}"
+        )
+    if value == "both_ends" and not intra_process:
+        raise ConfigError(
+            "parameter 'edge_sensing' both_ends needs intra_process (each plant hands its "
+            "edges to its own controller in-process)"
+        )
+    return value
 
 
 def check_mode(mode: str) -> str:

@@ -60,8 +60,11 @@ class ControllerNode(RobotNode):
         self.barrier(self.pub_u, self.expected[topic_control(name)])
         self.barrier(self.pub_est, self.expected[topic_estimates(name)])
         # own odom and owned edges (this robot the positive end) come from the plant
-        # in-process with intra_process; the other incident edges always over DDS
+        # in-process with intra_process, and so do all incident edges with both_ends
+        # sensing; otherwise the other incident edges come over DDS
         owned = {l for l in self.edges if int(self.graph.positive[l]) == self.i}
+        if self.edge_sensing == "both_ends":
+            owned = set(self.edges)
         if not self.intra_process:
             self.barrier_sub(
                 self.create_subscription(Odometry, topic_odom(name), self.on_odom, QOS, raw=True)

@@ -63,7 +63,11 @@ class ExosystemNode(FormationNode):
         self.names = [r.name for r in sc.robots]
         self.w = [g.initial_exosystem() for g in self.groups]
         exp = expected_subscribers(
-            sc, self.expect_recorder, self.intra_process, self.expect_visualizer
+            sc,
+            self.expect_recorder,
+            self.intra_process,
+            self.expect_visualizer,
+            self.edge_sensing,
         )
         self.pubs = []
         qos = qos_profile(QOS_DATA)

@@ -3,7 +3,8 @@
 ``run_inprocess(scenario_path, duration=...)`` builds every robot's plant and
 controller, the exosystem and the supervisor, spins them with one
 EventsExecutor until the supervisor announces ``finished`` (or ``timeout``
-wall seconds pass) and returns ``(nodes, wall_seconds)``; the nodes are
+wall seconds pass) and returns ``(nodes, wall_seconds)`` (``edge_sensing``: every
+node's parameter); the nodes are
 destroyed by :func:`destroy`.  rclpy must be initialized by the caller.
 """
 
@@ -31,6 +32,7 @@ def build_all(
     mode: str = "lockstep",
     expect_recorder: bool = False,
     context=None,
+    edge_sensing: str = "positive_end",
 ):
     sc = load_scenario(scenario_path)
     common = [
@@ -38,6 +40,7 @@ def build_all(
         Parameter("mode", value=mode),
         Parameter("rate", value=float(rate)),
         Parameter("expect_recorder", value=bool(expect_recorder)),
+        Parameter("edge_sensing", value=edge_sensing),
     ]
     kw = {"context": context} if context is not None else {}
     nodes = {}
@@ -63,8 +66,9 @@ def run_inprocess(
     timeout: float = 600.0,
     extra_nodes=(),
     executor=None,
+    edge_sensing: str = "positive_end",
 ):
-    sc, nodes = build_all(scenario_path, duration, rate)
+    sc, nodes = build_all(scenario_path, duration, rate, edge_sensing=edge_sensing)
     done = Future()
     sup = nodes["supervisor"]
     sup.on_finished = lambda: done.done() or done.set_result(True)

@@ -30,6 +30,14 @@ PARAMS = {
         "wait for formation_visualizer's subscriptions of the odometry's log-rate view at the "
         "start barrier (its frames then start at step 0)",
     ),
+    "edge_sensing": (
+        "positive_end",
+        "who computes z_l for the controllers: positive_end (the plant of the edge's positive "
+        "end publishes /formation/edge_l, both ends' controllers read it) or both_ends (each "
+        "end's plant computes it from the other end's odometry for its own controller: one "
+        "network hop per lockstep step instead of two; needs intra_process; the edge topics "
+        "are still published, for the recorder); the same in every node of a run",
+    ),
     "intra_process": (
         True,
         "deliver a robot's own odom, owned edges and control between its plant and controller "

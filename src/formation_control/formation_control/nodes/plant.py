@@ -3,7 +3,11 @@
 ``/<robot_id>/plant`` (:class:`PlantNode`) publishes ``/robot_i/odom`` (and the first
 of each log period also on ``/robot_i/odom/view``, for viewers) and, for every edge l
 whose positive end is i, ``/formation/edge_l`` with ``z_l = r_i - r_j``
-(eq. (5)) from its own state and robot j's odometry.  How it steps is one of two
+(eq. (5)) from its own state and robot j's odometry.  With ``edge_sensing``
+``both_ends`` it also computes, for its own controller only, every edge whose
+negative end it is (``z_l = r_j - r_i`` from robot j's odometry): a lockstep step
+then waits for one network hop (a neighbour's odometry) instead of two (odometry to
+the positive end, its edge back).  How it steps is one of two
 strategies behind the same interface (``on_control``, ``on_disturbance``,
 ``on_neighbour``, ``start``):
 
@@ -61,7 +65,14 @@ class PlantNode(RobotNode):
         super().__init__(NODE_PLANT, robot_id, scenario, **kwargs)
         i, g, name = self.i, self.graph, robot_id
         self.owned = [(l, int(g.negative[l])) for l in range(g.n_edges) if int(g.positive[l]) == i]
-        self.neighbours = sorted({j for _, j in self.owned})
+        # the edges this plant computes: (l, the other end); those it does not own
+        # (both_ends sensing) go to its own controller only
+        self.sensed = list(self.owned)
+        if self.edge_sensing == "both_ends":
+            self.sensed += [
+                (l, int(g.positive[l])) for l in range(g.n_edges) if int(g.negative[l]) == i
+            ]
+        self.neighbours = sorted({j for _, j in self.sensed})
         self.names = [r.name for r in self.sc.robots]
         self.d_ac_all = [float(r.d_ac) for r in self.sc.robots]
         self.pub_odom = self.create_publisher(Odometry, topic_odom(name), QOS)
@@ -81,7 +92,11 @@ class PlantNode(RobotNode):
         # per-step topics travel as serialized CDR (conversions.py, "CDR fast path")
         self._odom_codec = cv.OdomCodec(FRAME_WORLD, frame_base(name))
         self._edge_codec = {
-            l: cv.OdomCodec(frame_front(self.names[j]), frame_front(name)) for l, j in self.owned
+            l: cv.OdomCodec(
+                frame_front(self.names[int(g.negative[l])]),
+                frame_front(self.names[int(g.positive[l])]),
+            )
+            for l, _ in self.sensed
         }
         subs = []
         if not self.intra_process:
@@ -154,14 +169,21 @@ class PlantNode(RobotNode):
         return self.kernel.front_point(self.q), self.kernel.front_velocity(self.q, self.nu)
 
     def send_edge(self, l: int, r, rd, nbr: OdomSample, publish: bool = True) -> None:
-        """Edge ``l`` at step ``self.k``: ``z_l = r_i - r_j``, ``ż_l`` with ``nbr`` j's odom."""
-        dj = self.d_ac_all[int(self.graph.negative[l])]
+        """Edge ``l`` at step ``self.k`` from this robot's front point ``r``, ``rd`` and
+        ``nbr``, the other end's odom: ``z_l = r_positive - r_negative`` (5) and ``ż_l``.
+        Published (if ``publish``) only when this robot is the positive end."""
+        other = int(self.graph.negative[l]) if l in self.pub_edge else int(self.graph.positive[l])
+        dj = self.d_ac_all[other]
         rj = kernel.front_point(nbr.q, dj)
         rdj = kernel.front_velocity(nbr.q, nbr.nu, dj)
-        z = (r[0] - rj[0], r[1] - rj[1])
-        zd = (rd[0] - rdj[0], rd[1] - rdj[1])
+        if l in self.pub_edge:
+            z = (r[0] - rj[0], r[1] - rj[1])
+            zd = (rd[0] - rdj[0], rd[1] - rdj[1])
+        else:
+            z = (rj[0] - r[0], rj[1] - r[1])
+            zd = (rdj[0] - rd[0], rdj[1] - rd[1])
         data = self._edge_codec[l].edge(self.k, self.schedule.rate, z, zd)
-        if publish:
+        if publish and l in self.pub_edge:
             self.pub_edge[l].publish(data)
         if self.link is not None:
             self.link.edge(l, data)
@@ -200,9 +222,9 @@ class LockstepPlant:
         p = self.plant
         p.k = k
         p.send_state()
-        if p.owned:
+        if p.sensed:
             r, rd = p.front()
-            self.pending[k] = PendingEdges(r, rd, {l for l, _ in p.owned})
+            self.pending[k] = PendingEdges(r, rd, {l for l, _ in p.sensed})
             self.try_edges(k)
 
     def try_edges(self, k: int) -> None:
@@ -210,7 +232,7 @@ class LockstepPlant:
         if entry is None:
             return
         p = self.plant
-        for l, j in p.owned:
+        for l, j in p.sensed:
             if l in entry.todo and k in self.nbr[j]:
                 p.send_edge(l, entry.r, entry.rdot, self.nbr[j][k])
                 entry.todo.discard(l)
@@ -301,10 +323,10 @@ class RealtimePlant:
         """Own state and owned edges (latest neighbour data) at step ``plant.k``."""
         p = self.plant
         p.send_state(publish)
-        if not p.owned:
+        if not p.sensed:
             return
         r, rd = p.front()
-        for l, j in p.owned:
+        for l, j in p.sensed:
             latest = self.nbr.get(j)
             if latest is not None:
                 p.send_edge(l, r, rd, latest, publish)

@@ -13,7 +13,8 @@ arrival order across topics does not matter.  Step k:
 
 * plant i publishes ``/robot_i/odom`` (k); for every edge l whose positive end
   is i it publishes ``/formation/edge_l`` (k) once it also has the negative
-  end's odom (k);
+  end's odom (k) (with ``edge_sensing`` ``both_ends`` it also computes, for its own
+  controller, the edges whose negative end is i, from the positive end's odom (k));
 * controller i, with its odom (k) and all incident edges (k), publishes
   ``/robot_i/control`` u_k, then updates its states (not at the final step
   K), and publishes ``/robot_i/estimates`` (ξ̂ at t_k) at every log step and at K;
@@ -44,7 +45,8 @@ it from the robot's last checkpoint (the supervisor hands it over).
 Parameters (both nodes, read from each node's own parameters): ``scenario``
 (path), ``robot_id`` (e.g. robot_1), ``mode`` (lockstep|realtime), ``rate``
 (Hz, 0 = scenario's), ``stale_age`` (s), ``expect_recorder`` (bool),
-``intra_process`` (bool) and rclpy's own ``use_sim_time``.  The robot (and so
+``intra_process`` (bool), ``edge_sensing`` (positive_end|both_ends) and rclpy's own
+``use_sim_time``.  The robot (and so
 the nodes' namespace) is ``robot_id`` or, without it, the namespace the process
 was started in (``--ros-args -r __ns:=/robot_1``).
 

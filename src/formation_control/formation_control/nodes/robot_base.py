@@ -67,7 +67,11 @@ class RobotNode(FormationNode):
         # the per-step math on floats, bit for bit the group code (core/kernel.py)
         self.kernel = RobotKernel(self.group)
         self.expected = expected_subscribers(
-            self.sc, self.expect_recorder, self.intra_process, self.expect_visualizer
+            self.sc,
+            self.expect_recorder,
+            self.intra_process,
+            self.expect_visualizer,
+            self.edge_sensing,
         )
         self.link: IntraProcess | None = None  # set by build_robot when intra_process
         self.graph = self.sc.graph

@@ -118,6 +118,7 @@ class SupervisorNode(FormationNode):
             )
         except ValueError as exc:  # the rate is off the scenario's log grid
             raise ConfigError(str(exc)) from None
+        self.own_schedule.edge_sensing = self.edge_sensing
         self.linger = float(self.params["linger"])
         self.watchdog_timeout = float(self.params["watchdog_timeout"])
         if not self.watchdog_timeout > 0:
@@ -143,7 +144,11 @@ class SupervisorNode(FormationNode):
         # the supervisor reports foreign publishers on every per-step topic of the run
         self.guard.watch(
             expected_subscribers(
-                sc, self.expect_recorder, self.intra_process, self.expect_visualizer
+                sc,
+                self.expect_recorder,
+                self.intra_process,
+                self.expect_visualizer,
+                self.edge_sensing,
             )
         )
         self.status: dict[str, tuple[Status, float]] = {}  # node -> (last status, arrival)

@@ -126,6 +126,7 @@ def _children(args, scenario) -> list[Child]:
         duration=float(args.duration),
         bag=None if args.no_record else args.out / "bag",
         robots_per_process=args.robots_per_process,
+        edge_sensing=args.edge_sensing,
     )
     procs = select_processes(procs, args.only)
     return [

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from formation_control.contract.processes import DISCOVERY, run_processes, select_processes
+from formation_control.contract.topics import EDGE_SENSING
 
 from .checks import positive_float, positive_int
 
@@ -97,6 +98,14 @@ def parse_args(argv=None) -> argparse.Namespace:
         "K robots' node pairs in one process each, named robot_1+robot_2, on the same topics",
     )
     p.add_argument(
+        "--edge-sensing",
+        default="positive_end",
+        choices=EDGE_SENSING,
+        help="who computes the relative positions z_l for the controllers: the edge's "
+        "positive end for both (default), or each end for its own controller (one "
+        "network hop per lockstep step instead of two: for links with delay)",
+    )
+    p.add_argument(
         "--discovery",
         default=None,
         choices=tuple(DISCOVERY),
@@ -168,6 +177,7 @@ def validate(args: argparse.Namespace):
             [r.name for r in scenario.robots],
             bag=args.out / "bag",
             robots_per_process=args.robots_per_process,
+            edge_sensing=args.edge_sensing,
         )
         args.only = [p.name for p in select_processes(every, args.only)] if args.only else None
     except ValueError as exc:
