@@ -86,14 +86,9 @@ def profile_path(profile: str) -> str:
 
 
 def fleet_processes(
-    scenario: Path,
-    robots: list[str],
-    mode: str,
-    rate: float,
-    duration: float,
-    bag: Path | None,
-    edge_sensing: str = "positive_end",
-) -> list:
+    scenario: Path, robots: list[str], mode: str, rate: float, duration: float,
+    bag: Path | None, edge_sensing: str = "positive_end",
+) -> list:  # fmt: skip
     """The run's processes (:func:`formation_control.contract.processes.run_processes`, as
     ``formation_demo`` starts them) without the visualizer: one host each."""
     from formation_control.contract.processes import run_processes
@@ -133,14 +128,9 @@ def demo_commands(
 
 
 def fleet_commands(
-    scenario: Path,
-    robots: list[str],
-    mode: str,
-    rate: float,
-    duration: float,
-    bag: Path | None,
-    edge_sensing: str = "positive_end",
-) -> dict[str, list[str]]:
+    scenario: Path, robots: list[str], mode: str, rate: float, duration: float,
+    bag: Path | None, edge_sensing: str = "positive_end",
+) -> dict[str, list[str]]:  # fmt: skip
     """``{host: argv}`` of a run: what ``formation_demo`` starts, in its order."""
     from formation_control.contract.processes import ros_arguments
     from formation_control.tools.process_group import executable
