@@ -7,8 +7,8 @@ runs, so concurrent suites cannot collide), sets it and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` in ``os.environ`` for the module
 (children inherit them) and restores the environment afterwards.  Before and
 after, it removes the Fast DDS shared-memory files of participants that died
-without deleting themselves (tests SIGKILL processes on purpose;
-``tools/fastdds_shm.py``).
+without deleting themselves, and the ports a killed creator left half made (tests
+SIGKILL processes on purpose; ``tools/fastdds_shm.py``).
 """
 
 from __future__ import annotations
@@ -16,12 +16,13 @@ from __future__ import annotations
 import fcntl
 import os
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
-from formation_control.tools.fastdds_shm import clean_zombie_shm
+from formation_control.tools.fastdds_shm import STUCK_AFTER, clean_zombie_shm, stuck_segments
 
 MAX_DOMAIN_ID = 232  # the largest domain id whose RTPS ports fit (Fast DDS)
 LOCK_DIR = Path(tempfile.gettempdir()) / "formation_control_ros_domains"
@@ -54,11 +55,21 @@ def _lock_free_domain() -> tuple[int, object]:
     raise RuntimeError(f"every ROS domain id 1-{MAX_DOMAIN_ID} is in use by another test run")
 
 
+def _clean_shm() -> None:
+    """What processes other tests killed left in /dev/shm: their ports would delay every
+    start-up, and a port a killed creator left half made would hang the next participant
+    to open it.  A half-made one too young to tell from one being made is waited for."""
+    clean_zombie_shm()
+    if stuck_segments(older_than=0.0):
+        time.sleep(STUCK_AFTER)
+        clean_zombie_shm()
+
+
 @pytest.fixture(scope="module")
 def ros_env():
     """A DDS domain of this module's own with localhost-only discovery (see the module doc)."""
     domain, lock = _lock_free_domain()
-    clean_zombie_shm()  # ports of processes other tests killed would delay every start-up
+    _clean_shm()
     try:
         with pytest.MonkeyPatch.context() as mp:
             mp.setenv("ROS_DOMAIN_ID", str(domain))
@@ -66,7 +77,7 @@ def ros_env():
             mp.delenv("ROS_LOCALHOST_ONLY", raising=False)
             yield RosEnv(domain)
     finally:
-        clean_zombie_shm()
+        _clean_shm()
         fcntl.flock(lock, fcntl.LOCK_UN)
         lock.close()
 

@@ -36,6 +36,60 @@ def test_unlocked_files_go_and_held_ones_stay(tmp_path):
     assert clean_zombie_shm(tmp_path / "missing") == 0
 
 
+def test_a_segment_its_creator_left_half_made_goes(tmp_path):
+    """A process killed while creating a port leaves boost's state word at 1
+    ("initializing"); every later participant opening that port spins forever.
+    Older than STUCK_AFTER, such a file goes with its mutex; a made one, or one
+    being made right now, stays."""
+    import time
+
+    from formation_control.tools.fastdds_shm import STUCK_AFTER, stuck_segments
+
+    made, half, empty, fresh = (
+        "fastrtps_port10913", "fastrtps_port10915", "fastrtps_0123456789abcdef",
+        "fastrtps_port10917",
+    )  # fmt: skip
+    (tmp_path / made).write_bytes((2).to_bytes(4, "little") + bytes(60))
+    (tmp_path / half).write_bytes((1).to_bytes(4, "little") + bytes(60))
+    (tmp_path / empty).write_bytes(b"")
+    (tmp_path / fresh).write_bytes((1).to_bytes(4, "little") + bytes(60))
+    for name in (made, half, empty):
+        (tmp_path / f"sem.{name}_mutex").write_bytes(b"")
+    old = time.time() - STUCK_AFTER - 1
+    for name in (made, half, empty):
+        os.utime(tmp_path / name, (old, old))
+    assert stuck_segments(tmp_path) == [empty, half]
+    assert clean_zombie_shm(tmp_path) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        made, fresh, f"sem.{made}_mutex"
+    ]  # fmt: skip
+
+
+def test_a_participant_starts_past_a_port_a_dead_creator_left_half_made(ros_env):
+    """The port a participant of the domain opens first, left at boost's state 1 by a
+    killed creator, hangs it in its node's creation; cleaned, it starts."""
+    import time
+
+    from formation_control.tools.fastdds_shm import STUCK_AFTER
+
+    if not SHM_DIR.is_dir():
+        pytest.skip(f"{SHM_DIR} is absent: no shared-memory transport here")
+    port = SHM_DIR / f"fastrtps_port{7411 + 250 * ros_env.domain_id}"  # participant 0
+    port.write_bytes((1).to_bytes(4, "little") + bytes(52396))
+    old = time.time() - STUCK_AFTER - 1
+    os.utime(port, (old, old))
+    probe = [sys.executable, "-c", "import rclpy; rclpy.init(); rclpy.create_node('p')"]
+    try:
+        with pytest.raises(subprocess.TimeoutExpired):  # what the tests met
+            subprocess.run(probe, env=ros_env.env(), timeout=5, capture_output=True)
+        assert clean_zombie_shm() >= 1 and not port.exists()
+        done = subprocess.run(probe, env=ros_env.env(), timeout=30, capture_output=True)
+        assert done.returncode == 0, done.stderr
+    finally:
+        port.unlink(missing_ok=True)
+        clean_zombie_shm()  # the probe killed by the timeout
+
+
 _PARTICIPANT = """
 import sys, time
 import rclpy

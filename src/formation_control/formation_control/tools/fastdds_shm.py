@@ -10,6 +10,14 @@ port, so after a few SIGKILLs every start-up on the machine is seconds late.
 This is what ``fastdds shm clean`` does, for machines without the Fast DDS
 tools (the PyPI wheels): a file whose lock nobody holds belongs to a dead
 process.
+
+A process killed while it was *creating* a segment or a port is worse: the file
+stays behind half made, and every later participant that opens it spins in
+boost's ``managed_open_or_create`` forever, waiting for its creator to finish
+(an executable that never gets past creating its node).  Such a file is
+recognised by the state word boost keeps at its start: not 2 ("initialized")
+``STUCK_AFTER`` seconds after it was last written.  It is removed too, with its
+lock files and its mutex.
 """
 
 from __future__ import annotations
@@ -19,10 +27,15 @@ import os
 import re
 from pathlib import Path
 
-__all__ = ["SHM_DIR", "clean_zombie_shm", "zombie_locks"]
+__all__ = ["SHM_DIR", "STUCK_AFTER", "clean_zombie_shm", "stuck_segments", "zombie_locks"]
 
 SHM_DIR = Path("/dev/shm")
 _LOCK = re.compile(r"^fast(?:rtps|dds)_(?:port\d{1,5}|[0-9a-z]{16})(_el|_sl)$")
+_SEGMENT = re.compile(r"^fast(?:rtps|dds)_(?:port\d{1,5}|[0-9a-z]{16})$")
+#: boost::interprocess managed_open_or_create_impl's state word: initialized
+_INITIALIZED = 2
+#: s after its last write by which a creator has long finished a segment
+STUCK_AFTER = 5.0
 
 
 def _held(path: Path) -> bool:
@@ -45,19 +58,47 @@ def zombie_locks(directory: Path = SHM_DIR) -> list[str]:
     return sorted(n for n in names if _LOCK.match(n) and not _held(directory / n))
 
 
+def stuck_segments(
+    directory: Path = SHM_DIR, now: float | None = None, older_than: float = STUCK_AFTER
+) -> list[str]:
+    """The segments and ports in ``directory`` left half made by a creator that died:
+    boost's state word at their start is not "initialized" ``older_than`` s after
+    their last write (0: every one not made yet)."""
+    import time
+
+    now = time.time() if now is None else now
+    try:
+        names = os.listdir(directory)
+    except OSError:
+        return []
+    stuck = []
+    for name in sorted(n for n in names if _SEGMENT.match(n)):
+        try:
+            with open(directory / name, "rb") as fh:
+                if now - os.fstat(fh.fileno()).st_mtime < older_than:
+                    continue
+                head = fh.read(4)
+        except OSError:
+            continue
+        if len(head) < 4 or int.from_bytes(head, "little") != _INITIALIZED:
+            stuck.append(name)
+    return stuck
+
+
 def clean_zombie_shm(directory: Path = SHM_DIR) -> int:
-    """Delete the segments and ports of ``directory`` whose lock no live process holds.
+    """Delete the segments and ports of ``directory`` whose lock no live process holds,
+    and those a dead creator left half made (:func:`stuck_segments`).
 
     Returns how many segments and ports were removed.  Files of live
-    participants are never touched (their locks are held).
+    participants are never touched (their locks are held, their segments made).
     """
-    removed = 0
-    for name in zombie_locks(directory):
-        base = name[:-3]
-        for victim in (name, base, f"sem.{base}_mutex"):
+    victims = {name[:-3]: [name] for name in zombie_locks(directory)}
+    for base in stuck_segments(directory):
+        victims[base] = [f"{base}_el", f"{base}_sl"]  # its creator's, if it took them
+    for base, locks in victims.items():
+        for victim in (*locks, base, f"sem.{base}_mutex"):
             try:
                 os.remove(directory / victim)
             except OSError:
                 pass
-        removed += 1
-    return removed
+    return len(victims)

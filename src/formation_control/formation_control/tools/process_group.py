@@ -177,6 +177,10 @@ class ProcessGroup:
         out = open(child.out_path, "wb")  # both closed in close()
         err = open(child.err_path, "wb")
         child.files = [out, err]
+        if self.pgid is None:
+            # what killed participants of earlier runs left (a port a dead creator left
+            # half made would hang every child that opens it in its first node)
+            clean_zombie_shm()
         child.proc = subprocess.Popen(
             child.cmd,
             stdin=subprocess.DEVNULL,
