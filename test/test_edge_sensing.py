@@ -62,6 +62,26 @@ def test_both_ends_sensing_equals_simulate_sampled(ros_env):
         }
         assert published == {f"/formation/edge_{l + 1}" for l in range(sc.graph.n_edges)}
         assert all(n.dropped == 0 for n in nodes.values())
+
+        # an edge for the own controller only carries the older end's step, so real
+        # time counts it stale when the neighbour's odometry is; a published one its own
+        from formation_control.nodes import conversions as cv
+
+        class Tap:
+            def __init__(self):
+                self.edges = []
+
+            def edge(self, l, data):
+                self.edges.append((l, cv.edge_from_cdr(data, sc.rate)))
+
+        plant = next(n for n in nodes.values() if getattr(n, "sensed", None)
+                     and any(l not in n.pub_edge for l, _ in n.sensed))  # fmt: skip
+        mirrored = next(l for l, _ in plant.sensed if l not in plant.pub_edge)
+        plant.link, plant.k = Tap(), 50
+        r, rd = plant.front()
+        plant.send_edge(mirrored, r, rd, cv.OdomSample(40, (1.0, 2.0, 0.3), (0.1, 0.0)))
+        ((l, got),) = plant.link.edges
+        assert l == mirrored and got.k == 40
     finally:
         probe.destroy_node()
         destroy(nodes)

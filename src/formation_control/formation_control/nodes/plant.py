@@ -182,7 +182,11 @@ class PlantNode(RobotNode):
         else:
             z = (rj[0] - r[0], rj[1] - r[1])
             zd = (rdj[0] - rd[0], rdj[1] - rd[1])
-        data = self._edge_codec[l].edge(self.k, self.schedule.rate, z, zd)
+        # an edge only for the own controller carries the older of its two ends' steps
+        # (the same in lockstep), so that real time counts it stale when the
+        # neighbour's data is; a published edge carries this robot's step
+        k = self.k if l in self.pub_edge else min(self.k, nbr.k)
+        data = self._edge_codec[l].edge(k, self.schedule.rate, z, zd)
         if publish and l in self.pub_edge:
             self.pub_edge[l].publish(data)
         if self.link is not None:
