@@ -13,7 +13,7 @@ delay (default 0, 2, 5, 20 ms) and loss (default 0, 1 %) it prints
   seconds per wall second between the supervisor's "graph complete" and
   "finished") and steps per round trip
   (steps/s × 2 × delay), and
-* real time at each ``--rates`` (default 1000 and 200 Hz): the formation
+* real time at each ``--rates`` (default 1000 and 200 Hz) and edge sensing: the formation
   error ‖z̃‖ from the bag at a few times (``--times``, default 5 s, 14.9 s
   and the end), next to the sampled reference at the same rate,
 
@@ -95,22 +95,22 @@ def lockstep_row(
 
 
 def realtime_row(
-    args, rate: float, delay: float | None, loss: float, work: Path, domain: int
+    args, rate: float, delay: float | None, loss: float, sensing: str, work: Path, domain: int
 ) -> str:
     from formation_control.tools.analyze import analyze
 
     run = netfleet.run_fleet(
         args.scenario, work, mode="realtime", rate=rate, duration=args.duration,
         delay=delay or 0.0, loss=loss, seed=args.seed, domain=domain, timeout=args.timeout,
-        profile=args.realtime_profile, bridge=delay is None,
+        profile=args.realtime_profile, bridge=delay is None, edge_sensing=sensing,
     )  # fmt: skip
     if not run.ok:
-        return f"| {rate:g} | {_link(delay, loss)} | failed {run.returncodes} |"
+        return f"| {rate:g} | {_link(delay, loss)} | {sensing} | failed {run.returncodes} |"
     res = analyze(work / "bag", work / "analysis", args.sc)
     e = _error_norm(args.sc, res)
     cells = " | ".join(f"{_at(res.t, e, w):.3g}" for w in args.when)
     end = f"{e[-1]:.3g} (t = {res.t[-1]:.2f} s)" if len(e) else "-"
-    return f"| {rate:g} | {_link(delay, loss)} | {cells} | {end} | {_switch(run)} |"
+    return f"| {rate:g} | {_link(delay, loss)} | {sensing} | {cells} | {end} | {_switch(run)} |"
 
 
 def reference_row(args, rate: float) -> str:
@@ -119,7 +119,7 @@ def reference_row(args, rate: float) -> str:
     ref = simulate(args.sc, time="sampled", rate=rate, duration=args.duration)
     e = _error_norm(args.sc, ref)
     cells = " | ".join(f"{_at(ref.t, e, w):.3g}" for w in args.when)
-    return f"| {rate:g} | sampled reference | | {cells} | {e[-1]:.3g} | |"
+    return f"| {rate:g} | sampled reference | | | {cells} | {e[-1]:.3g} | |"
 
 
 def main(argv=None) -> int:
@@ -138,7 +138,7 @@ def main(argv=None) -> int:
     p.add_argument(
         "--edge-sensing",
         default="positive_end,both_ends",
-        help="lockstep: who computes z_l (every node's parameter edge_sensing), each of these",
+        help="who computes z_l (every node's parameter edge_sensing), each of these",
     )
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--timeout", type=float, default=600.0)
@@ -177,13 +177,16 @@ def main(argv=None) -> int:
         if not args.skip_realtime:
             heads = " | ".join(f"‖z̃‖ {w:g} s" for w in args.when) + " | ‖z̃‖ end"
             print(f"\nReal time, {args.duration:g} s, profile {args.realtime_profile}:\n")
-            print(f"| rate [Hz] | one-way delay [ms] | loss | {heads} | switch fwd/drop, CPU |")
-            print("|---" * (5 + len(args.when)) + "|")
+            print(f"| rate [Hz] | one-way delay [ms] | loss | edge sensing | {heads} | "
+                  "switch fwd/drop, CPU |")  # fmt: skip
+            print("|---" * (6 + len(args.when)) + "|")
             for rate in args.rates:
                 print(reference_row(args, rate), flush=True)
                 for n, (delay, loss) in enumerate(cases):
-                    row = realtime_row(args, rate, delay, loss, work / f"rt{rate:g}_{n}", domain)
-                    print(row, flush=True)
+                    for sensing in args.edge_sensing.split(","):
+                        where = work / f"rt{rate:g}_{n}{sensing}"
+                        row = realtime_row(args, rate, delay, loss, sensing, where, domain)
+                        print(row, flush=True)
     return 0
 
 
