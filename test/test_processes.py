@@ -45,6 +45,9 @@ def test_a_host_without_required_processes_waits_for_all_of_its_own():
     procs = _run()
     assert awaited(select_processes(procs, "robot_1,robot_2")) == {"robot_1", "robot_2"}
     assert awaited(select_processes(procs, "robot_1,supervisor")) == {"supervisor"}
+    # nor for a viewer: one that missed a short run would wait for it forever
+    assert awaited(select_processes(procs, "robot_1,visualizer")) == {"robot_1"}
+    assert awaited(select_processes(procs, "visualizer")) == {"visualizer"}
 
 
 @pytest.mark.parametrize(

@@ -43,7 +43,7 @@ On several hosts each host starts its share of the same list
 ``only:=``), every host with the same arguments (so ``expect_recorder`` agrees
 everywhere), and discovery across the network (:func:`discovery_environment`).
 A host then waits for the required processes among its own, or, with none of
-them, for all of its own (:func:`awaited`): robots end by themselves when the
+them, for all of its own but the viewer (:func:`awaited`): robots end by themselves when the
 supervisor announces ``finished``.
 """
 
@@ -212,13 +212,20 @@ def select_processes(processes: list[Process], only: str | list[str] | None) -> 
     return [p for p in processes if p.name in names]
 
 
+#: processes a host does not wait for when it has others: a viewer that missed a
+#: short run (it discovered the supervisor only after the end) would wait forever
+VIEWERS = frozenset({"visualizer"})
+
+
 def awaited(processes: Iterable) -> set[str]:
     """The processes whose exit (status 0) ends the run on this host: the required
     ones among ``processes`` (anything with ``name`` and ``required``, e.g.
-    :class:`Process`) or, when none of them is required, all of them."""
+    :class:`Process`) or, when none of them is required, all of them but the
+    viewer (:data:`VIEWERS`; unless it is all there is); the rest is then stopped."""
     processes = list(processes)
     required = {p.name for p in processes if p.required}
-    return required or {p.name for p in processes}
+    names = {p.name for p in processes}
+    return required or (names - VIEWERS) or names
 
 
 def discovery_environment(discovery: str) -> dict[str, str]:

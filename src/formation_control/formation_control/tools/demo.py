@@ -34,7 +34,8 @@ during the analysis stops it at once (the bag stays for ``formation_analyze``).
 On several hosts, each host runs ``formation_demo --only <its processes>
 --discovery subnet`` with the same other arguments
 (:func:`~formation_control.contract.processes.select_processes`); a host waits
-for its own required processes (or, with none, for all of its own) and
+for its own required processes (or, with none, for all of its own but the
+visualizer) and
 analyses the bag only if it runs the recorder.
 
 Exit codes: 0 success, 2 bad arguments, 1 a child failed (one line naming it
