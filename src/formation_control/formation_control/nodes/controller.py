@@ -62,15 +62,16 @@ class ControllerNode(RobotNode):
         # own odom and owned edges (this robot the positive end) come from the plant
         # in-process with intra_process, and so do all incident edges with both_ends
         # sensing; otherwise the other incident edges come over DDS
-        owned = {l for l in self.edges if int(self.graph.positive[l]) == self.i}
         if self.edge_sensing == "both_ends":
-            owned = set(self.edges)
+            from_plant = set(self.edges)
+        else:
+            from_plant = {l for l in self.edges if int(self.graph.positive[l]) == self.i}
         if not self.intra_process:
             self.barrier_sub(
                 self.create_subscription(Odometry, topic_odom(name), self.on_odom, QOS, raw=True)
             )
         for l in self.edges:
-            if self.intra_process and l in owned:
+            if self.intra_process and l in from_plant:
                 continue
             self.barrier_sub(
                 self.create_subscription(

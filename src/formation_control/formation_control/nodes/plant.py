@@ -172,22 +172,19 @@ class PlantNode(RobotNode):
         """Edge ``l`` at step ``self.k`` from this robot's front point ``r``, ``rd`` and
         ``nbr``, the other end's odom: ``z_l = r_positive - r_negative`` (5) and ``ż_l``.
         Published (if ``publish``) only when this robot is the positive end."""
-        other = int(self.graph.negative[l]) if l in self.pub_edge else int(self.graph.positive[l])
-        dj = self.d_ac_all[other]
+        owned = l in self.pub_edge
+        dj = self.d_ac_all[int(self.graph.negative[l] if owned else self.graph.positive[l])]
         rj = kernel.front_point(nbr.q, dj)
         rdj = kernel.front_velocity(nbr.q, nbr.nu, dj)
-        if l in self.pub_edge:
-            z = (r[0] - rj[0], r[1] - rj[1])
-            zd = (rd[0] - rdj[0], rd[1] - rdj[1])
-        else:
-            z = (rj[0] - r[0], rj[1] - r[1])
-            zd = (rdj[0] - rd[0], rdj[1] - rd[1])
+        (rp, rdp), (rn, rdn) = ((r, rd), (rj, rdj)) if owned else ((rj, rdj), (r, rd))
+        z = (rp[0] - rn[0], rp[1] - rn[1])
+        zd = (rdp[0] - rdn[0], rdp[1] - rdn[1])
         # an edge only for the own controller carries the older of its two ends' steps
         # (the same in lockstep), so that real time counts it stale when the
         # neighbour's data is; a published edge carries this robot's step
-        k = self.k if l in self.pub_edge else min(self.k, nbr.k)
+        k = self.k if owned else min(self.k, nbr.k)
         data = self._edge_codec[l].edge(k, self.schedule.rate, z, zd)
-        if publish and l in self.pub_edge:
+        if publish and owned:
             self.pub_edge[l].publish(data)
         if self.link is not None:
             self.link.edge(l, data)
