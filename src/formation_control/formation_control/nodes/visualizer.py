@@ -148,6 +148,7 @@ class VisualizerNode(FormationNode):
         # publishers at the start barrier
         self._held: list[tuple[object, bytes]] = []
         self._hold_timer = None
+        self._holding = self.expect_recorder  # until the recorder has matched the view
         for i, n in enumerate(self.names):
             self.create_subscription(
                 Odometry,
@@ -205,7 +206,7 @@ class VisualizerNode(FormationNode):
     def _send(self, pub, msg) -> None:
         """Publish ``msg``, or hold it (serialized: a path grows in place) while a
         recorder that this run expects has not matched the view yet."""
-        if not self.expect_recorder or (not self._held and self._view_matched()):
+        if not self._holding:
             pub.publish(msg)
             return
         if len(self._held) < HOLD_MAX:
@@ -220,6 +221,7 @@ class VisualizerNode(FormationNode):
     def _flush(self) -> None:
         if not self._view_matched():
             return
+        self._holding = False  # a matched recorder stays matched for the run
         for pub, data in self._held:
             pub.publish(data)
         self._held.clear()
