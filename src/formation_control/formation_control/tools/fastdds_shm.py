@@ -25,6 +25,7 @@ from __future__ import annotations
 import fcntl
 import os
 import re
+import time
 from pathlib import Path
 
 __all__ = ["SHM_DIR", "STUCK_AFTER", "clean_zombie_shm", "stuck_segments", "zombie_locks"]
@@ -64,8 +65,6 @@ def stuck_segments(
     """The segments and ports in ``directory`` left half made by a creator that died:
     boost's state word at their start is not "initialized" ``older_than`` s after
     their last write (0: every one not made yet)."""
-    import time
-
     now = time.time() if now is None else now
     try:
         names = os.listdir(directory)
