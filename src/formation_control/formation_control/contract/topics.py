@@ -199,7 +199,8 @@ TOPICS: tuple[TopicSpec, ...] = (
         ODOM,
         QOS_DATA,
         "plant i",
-        "controller i, plants owning an edge with i, recorder",
+        "controller i, plants owning an edge with i (edge_sensing both_ends: every "
+        "neighbour's plant), recorder",
         True,
     ),
     TopicSpec(
