@@ -284,7 +284,7 @@ def test_malformed_messages_dropped(run):
                 "edge_sensing:=sideways",
             ],
             "edge_sensing",
-        ),  # fmt: skip
+        ),
         (
             [
                 "-p",
@@ -297,7 +297,7 @@ def test_malformed_messages_dropped(run):
                 "intra_process:=false",
             ],
             "needs intra_process",
-        ),  # fmt: skip
+        ),
         (
             ["-p", "robots:=robot_1,robot_9", "-p", "scenario:=config/paper_scenario.yaml"],
             "robot_9",
