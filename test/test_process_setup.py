@@ -4,14 +4,18 @@ The profile test is behavioural: a paced reliable publisher in a fresh process,
 with and without the profile, and the wake-ups of its Fast DDS event thread
 per message (read from /proc).  With Fast DDS's defaults each write re-arms two
 timers (≈ 2.5 wake-ups per message); with the profile the timers stay armed.
+So is the participant test: when a fresh participant's discovery announcements
+reach another participant's port, with and without the profile.
 """
 
 from __future__ import annotations
 
 import os
+import socket
 import subprocess
 import sys
 import textwrap
+import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -47,7 +51,7 @@ def test_profile_changes_only_writer_timing():
     ns_of = {k: int(v.find("p:sec", ns).text) * 10**9 + int(v.find("p:nanosec", ns).text)
              for k, v in times.items()}  # fmt: skip
     assert ns_of == {"heartbeatPeriod": 100_000_000, "nackSupressionDuration": 50_000_000}
-    assert root.findall("p:data_reader", ns) == [] and root.findall("p:participant", ns) == []
+    assert root.findall("p:data_reader", ns) == []
 
 
 def _times(profile: Path, kind: str) -> dict[str, int]:
@@ -182,6 +186,86 @@ def test_profile_is_loaded_and_keeps_the_event_thread_asleep(ros_env):
     profiled = _event_wakeups_per_message("profile", domain)
     assert default > 1.0, default  # two timers re-armed per write
     assert profiled < 0.3, profiled
+
+
+_ANNOUNCER = textwrap.dedent(
+    """
+    import sys
+    from formation_control.nodes.common import use_fastdds_profile
+    if sys.argv[1] == "profile":
+        use_fastdds_profile()
+    import rclpy
+    rclpy.init()
+    node = rclpy.create_node("profile_probe_announcer")
+    sys.stdin.read()  # until the test closes it, then a clean exit
+    node.destroy_node()
+    rclpy.shutdown()
+    """
+)
+
+
+def _announcements(variant: str, domain: int, listen: float = 4.0) -> list[float]:
+    """When a fresh participant's discovery announcements reach another participant's port.
+
+    The probe is alone in ``domain``; with localhost discovery Fast DDS sends its
+    announcements (SPDP) to the unicast discovery port of each of the first
+    participant indices on 127.0.0.1 (7410 + 250 d + 2 i).  This binds the port of
+    an index the probe does not take and records the arrival times of RTPS
+    datagrams, from the first one on.
+    """
+    env = {k: v for k, v in os.environ.items() if "PROFILES_FILE" not in k}
+    env.update(
+        ROS_DOMAIN_ID=str(domain),
+        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+        PYTHONPATH=os.pathsep.join([str(PKG), env.get("PYTHONPATH", "")]),
+    )
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    for index in (2, 3):
+        try:
+            sock.bind(("127.0.0.1", 7410 + 250 * domain + 2 * index))
+            break
+        except OSError:
+            continue
+    else:
+        pytest.skip("the discovery ports of participant indices 2 and 3 are taken")
+    sock.settimeout(0.05)
+    probe = subprocess.Popen(
+        [sys.executable, "-c", _ANNOUNCER, variant], env=env, stdin=subprocess.PIPE
+    )
+    times: list[float] = []
+    try:
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and (not times or time.monotonic() - times[0] < listen):
+            try:
+                data = sock.recv(65536)
+            except TimeoutError:
+                continue
+            if data[:4] == b"RTPS":
+                times.append(time.monotonic())
+    finally:
+        sock.close()
+        probe.stdin.close()
+        probe.wait(timeout=20)
+    assert times, "no discovery announcement arrived"
+    return [t - times[0] for t in times]
+
+
+def test_profile_keeps_a_new_participant_announcing_through_the_start_up(ros_env):
+    """A run starts its processes together and they come up over seconds on busy cores:
+    with the profile a participant announces itself every 100 ms for its first 3 s;
+    with Fast DDS's defaults it stops after 0.5 s and is silent for the next 3 s, so a
+    process that missed those waited seconds for the run's start (fastdds_profile.xml)."""
+    domain = ros_env.domain_id
+
+    def largest_gap(times: list[float], until: float) -> float:
+        early = [t for t in times if t <= until] + [until]
+        return max(b - a for a, b in zip(early, early[1:]))
+
+    default = _announcements("default", domain)
+    profiled = _announcements("profile", domain)
+    assert largest_gap(default, 2.5) > 1.5, default
+    assert largest_gap(profiled, 2.5) < 0.6, profiled
+    assert sum(t <= 2.5 for t in profiled) >= 20, profiled
 
 
 class _Probe:
