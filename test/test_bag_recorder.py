@@ -231,6 +231,42 @@ def test_bag_metadata_is_jazzy_v9_with_qos(ts, tmp_path):
         assert "string data" in conn.msgdef.data
 
 
+def test_bag_recorder_channels_carry_rosbags_own_qos_text(ts, tmp_path):
+    """The recorder's QoS text (made once per profile list) is what rosbags writes itself."""
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from formation_control.bag.writer import BagRecorder
+
+    topics = [
+        ("/robot_1/odom", "nav_msgs/msg/Odometry", [make_qos(1000)]),
+        ("/robot_2/odom", "nav_msgs/msg/Odometry", [make_qos(1000)]),
+        ("/formation/phase", "std_msgs/msg/String", [make_qos(1, transient_local=True)]),
+        ("/formation/extra", "std_msgs/msg/String", [make_qos(5), make_qos(7, reliable=False)]),
+        ("/formation/none", "std_msgs/msg/String", []),
+    ]
+    ours = BagRecorder(tmp_path / "ours")
+    for name, msgtype, qos in topics:
+        ours.add_topic(name, msgtype, qos)
+    ours.close()
+    with Writer(tmp_path / "plain", version=9, storage_plugin=StoragePlugin.MCAP) as plain:
+        for name, msgtype, qos in topics:
+            plain.add_connection(name, msgtype, typestore=ts, offered_qos_profiles=qos)
+
+    def channels(bag):
+        with open(next(bag.glob("*.mcap")), "rb") as f:
+            summary = make_reader(f).get_summary()
+        return {c.topic: dict(c.metadata) for c in summary.channels.values()}
+
+    got, want = channels(tmp_path / "ours"), channels(tmp_path / "plain")
+    assert got == want and len(got) == len(topics)
+    assert got["/formation/extra"]["offered_qos_profiles"].count("depth:") == 2
+    import rosbags.rosbag2.writer as rosbags_writer
+    from rosbags.rosbag2.metadata import dump_qos_v9
+
+    assert rosbags_writer.dump_qos_v9 is dump_qos_v9  # rosbags' own again after add_topic
+
+
 def test_bag_recorder_checkpoints_and_chunks_hold_every_message(ts, tmp_path):
     """Messages over many small chunks, log times out of order, a topic and custom data
     added while recording: each checkpoint's metadata.yaml has the counts and times so

@@ -26,16 +26,19 @@ from __future__ import annotations
 import os
 import re
 import struct
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from functools import lru_cache
 from io import StringIO
 from pathlib import Path
 
+import rosbags.rosbag2.writer as _rosbags_writer
 from rosbags.interfaces import Qos
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, get_typestore
 
-from .topics import scenario_topics
+from .topics import qos_yaml, scenario_topics
 
 __all__ = [
     "BagRecorder",
@@ -75,6 +78,32 @@ def free_bytes(path: str | Path) -> int:
     """Bytes an unprivileged writer may still use on the file system of ``path``."""
     st = os.statvfs(path)
     return st.f_bavail * st.f_frsize
+
+
+@lru_cache(maxsize=64)
+def _qos_text(profiles: tuple[Qos, ...]) -> str:
+    return qos_yaml(profiles)
+
+
+@contextmanager
+def _qos_dumped_once(version: int) -> Iterator[None]:
+    """Within it, rosbags' ``Writer.add_connection`` takes a v9 bag's QoS text from a cache.
+
+    rosbags dumps every connection's offered QoS profiles with a new ruamel YAML
+    emitter; a run's topics have a handful of distinct profile lists, and the dump
+    is most of the recorder's start-up CPU after its imports.  The cached text is
+    :func:`~.topics.qos_yaml`, which is what rosbags makes from the same profiles
+    (``test_bag_recorder.py`` compares the bags).
+    """
+    original = getattr(_rosbags_writer, "dump_qos_v9", None)
+    if version < 9 or original is None:
+        yield
+        return
+    _rosbags_writer.dump_qos_v9 = lambda qos: _qos_text(tuple(qos))
+    try:
+        yield
+    finally:
+        _rosbags_writer.dump_qos_v9 = original
 
 
 class RecorderError(Exception):
@@ -152,9 +181,10 @@ class BagRecorder:
         else:
             profiles = list(qos)
         try:
-            conn = self._writer.add_connection(
-                name, msgtype, typestore=self.typestore, offered_qos_profiles=profiles
-            )
+            with _qos_dumped_once(self._writer.version):
+                conn = self._writer.add_connection(
+                    name, msgtype, typestore=self.typestore, offered_qos_profiles=profiles
+                )
         except KeyError:
             raise RecorderError(
                 f"message type {msgtype} of {name} is not in the Jazzy typestore"
