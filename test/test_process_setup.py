@@ -67,6 +67,26 @@ def _times(profile: Path, kind: str) -> dict[str, int]:
     }
 
 
+def _participant(profile: Path) -> str:
+    """The one default participant profile of ``profile``, as XML text without its name."""
+    ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    found = ET.parse(profile).getroot().findall("p:participant", ns)
+    assert len(found) == 1 and found[0].get("is_default_profile") == "true"
+    del found[0].attrib["profile_name"]
+    return ET.tostring(found[0], encoding="unicode")
+
+
+@pytest.mark.parametrize(
+    "links", ["fastdds_profile_links.xml", "fastdds_profile_links_lockstep.xml"]
+)
+def test_links_profiles_announce_a_new_participant_as_the_default_one_does(links):
+    """Processes on several hosts start together too: the same first announcements
+    (what they do: test_profile_keeps_a_new_participant_announcing_through_the_start_up)."""
+    default = _participant(FASTDDS_PROFILE)
+    assert "<count>30</count>" in default.replace("ns0:", "")
+    assert _participant(FASTDDS_PROFILE.with_name(links)) == default
+
+
 def test_links_profile_has_short_repair_timers_only():
     """The profile for lossy links (README, "Robots on several machines"): timing only.
 

@@ -16,8 +16,24 @@
   the frames on the links in all).  A lockstep run does not mind; a real-time
   run at 1 kHz on a machine whose cores are busy does (its robots fall behind
   and its formation error grows), hence two profiles.
+
+  Participants: as in fastdds_profile.xml, the first announcements go on for
+  3 s, so a process that comes up late on a busy host is still discovered
+  within 100 ms of its start, not at the next 3 s announcement.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="formation_control_links_lockstep_participant" is_default_profile="true">
+    <rtps>
+      <builtin>
+        <discovery_config>
+          <initialAnnouncements>
+            <count>30</count>
+            <period><sec>0</sec><nanosec>100000000</nanosec></period>
+          </initialAnnouncements>
+        </discovery_config>
+      </builtin>
+    </rtps>
+  </participant>
   <data_writer profile_name="formation_control_links_lockstep_writer" is_default_profile="true">
     <times>
       <heartbeatPeriod><sec>0</sec><nanosec>3000000</nanosec></heartbeatPeriod>
