@@ -528,6 +528,52 @@ def test_child_failure_is_reported(tmp_path, stand_ins):
     assert pids and not any(_alive(p) for p in pids.values())
 
 
+def test_a_fleet_beyond_localhost_reach_gets_one_extended_profile(ros_env, tmp_path):
+    """20 participants (16 robots, 3 other processes, the demo's listener) leave less than
+    the margin below rmw's 32 localhost indices: every process gets the same generated
+    profile, which announces up to index 35 (contract/discovery.py; what the profile
+    does: test_process_setup.py).  Shell stand-ins report their environment and end."""
+    from formation_control.core.generator import generate_scenario, scenario_yaml
+
+    scenario = tmp_path / "sixteen.yaml"
+    scenario.write_text(scenario_yaml(generate_scenario(3, 16, "chords", 1)))
+    bin_dir, seen = tmp_path / "bin", tmp_path / "seen"
+    bin_dir.mkdir()
+    seen.mkdir()
+    stand_in = bin_dir / "stand_in.sh"
+    stand_in.write_text(
+        '#!/bin/sh\nprintf %s "$FASTRTPS_DEFAULT_PROFILES_FILE" > "$STAND_IN_SEEN/$$"\n'
+        'case "$0" in *formation_robot) sleep 2; exit 3 ;; esac\nexec sleep 30\n'
+    )
+    stand_in.chmod(0o755)
+    for name in ("robot", "exosystem", "supervisor", "visualizer"):
+        (bin_dir / f"formation_{name}").symlink_to(stand_in)
+    env = {k: v for k, v in _env().items() if "PROFILES_FILE" not in k}
+    env.update(
+        FORMATION_DEMO_LIBEXEC=str(bin_dir),
+        STAND_IN_SEEN=str(seen),
+        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+        TMPDIR=str(tmp_path),
+    )
+    cmd = ["--scenario", scenario, "--no-record", "--duration", 5, "--out", tmp_path / "run"]
+    proc = subprocess.run(
+        _demo_cmd() + [str(a) for a in cmd],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        stdin=subprocess.DEVNULL,
+    )
+    assert proc.returncode == 1 and "exited with code 3" in proc.stderr, _fail_msg(proc)
+    profiles = {p.read_text() for p in seen.iterdir()}
+    assert len(list(seen.iterdir())) == 19 and len(profiles) == 1, profiles
+    profile = Path(profiles.pop())
+    assert profile.parent.parent == tmp_path and profile.is_file()
+    text = profile.read_text()
+    last = 7410 + 250 * ros_env.domain_id + 2 * 35
+    assert f"<port>{last}</port>" in text and f"<port>{last + 2}</port>" not in text
+
+
 def test_missing_executable_is_one_line(tmp_path, stand_ins):
     (Path(stand_ins) / "formation_visualizer").unlink()
     proc = run_demo("--duration", 30, "--out", tmp_path / "run", timeout=120,

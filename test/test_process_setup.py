@@ -5,7 +5,9 @@ with and without the profile, and the wake-ups of its Fast DDS event thread
 per message (read from /proc).  With Fast DDS's defaults each write re-arms two
 timers (≈ 2.5 wake-ups per message); with the profile the timers stay armed.
 So is the participant test: when a fresh participant's discovery announcements
-reach another participant's port, with and without the profile.
+reach another participant's port, with and without the profile; and the one of
+the localhost reach of a large fleet (``contract/discovery.py``): whether they
+reach the port of participant index 40.
 """
 
 from __future__ import annotations
@@ -23,6 +25,12 @@ import pytest
 
 pytest.importorskip("rclpy")
 
+from formation_control.contract.discovery import (
+    LOCALHOST_MARGIN,
+    LOCALHOST_REACH,
+    fleet_profile_environment,
+    localhost_peer_ports,
+)
 from formation_control.nodes.base import FormationNode
 from formation_control.nodes.common import FASTDDS_PROFILE, use_fastdds_profile
 
@@ -286,6 +294,123 @@ def test_profile_keeps_a_new_participant_announcing_through_the_start_up(ros_env
     assert largest_gap(default, 2.5) > 1.5, default
     assert largest_gap(profiled, 2.5) < 0.6, profiled
     assert sum(t <= 2.5 for t in profiled) >= 20, profiled
+
+
+def _port(domain: int, index: int) -> int:
+    return 7410 + 250 * domain + 2 * index
+
+
+def test_a_large_fleet_gets_the_ports_beyond_rmw_localhost_reach():
+    assert LOCALHOST_REACH == 32
+    assert localhost_peer_ports(LOCALHOST_REACH - LOCALHOST_MARGIN, 0) == []
+    assert localhost_peer_ports(37, 5) == [_port(5, i) for i in range(32, 37 + LOCALHOST_MARGIN)]
+    top = localhost_peer_ports(60, 232)  # the highest domain: ports stop at 65535
+    assert top and max(top) <= 65535 < max(top) + 2
+
+
+def test_fleet_profile_is_the_package_profile_plus_the_peers(tmp_path, monkeypatch):
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    local = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": "7"}
+    assert fleet_profile_environment(10, local) == ({}, None)  # rmw's reach is enough
+    assert fleet_profile_environment(40, {**local, "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}) == (
+        {},
+        None,
+    )
+    extra, warning = fleet_profile_environment(40, local)
+    assert warning is None and list(extra) == ["FASTRTPS_DEFAULT_PROFILES_FILE"]
+    path = Path(extra["FASTRTPS_DEFAULT_PROFILES_FILE"])
+    assert path.parent.parent == tmp_path and path.is_file()
+    ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    root = ET.parse(path).getroot()
+    ports = [
+        (loc.find("p:udpv4/p:address", ns).text, int(loc.find("p:udpv4/p:port", ns).text))
+        for loc in root.findall("p:participant/p:rtps/p:builtin/p:initialPeersList/p:locator", ns)
+    ]
+    assert ports == [("127.0.0.1", _port(7, i)) for i in range(32, 40 + LOCALHOST_MARGIN)]
+    # everything else as in the package's profile
+    assert _times(path, "data_writer") == _times(FASTDDS_PROFILE, "data_writer")
+    count = "p:participant/p:rtps/p:builtin/p:discovery_config/p:initialAnnouncements/p:count"
+    assert root.find(count, ns).text == "30"
+    assert fleet_profile_environment(40, local) == (extra, None)  # the same file again
+    older = {"ROS_LOCALHOST_ONLY": "1", "ROS_DOMAIN_ID": "7"}
+    assert fleet_profile_environment(40, older) == (extra, None)
+    mine = {**local, "FASTRTPS_DEFAULT_PROFILES_FILE": "/etc/my_profile.xml"}
+    extra, warning = fleet_profile_environment(40, mine)
+    assert extra == {} and "FASTRTPS_DEFAULT_PROFILES_FILE is set" in warning
+
+
+_SILENT = textwrap.dedent(
+    """
+    import sys
+    import rclpy
+    rclpy.init()
+    node = rclpy.create_node("reach_probe")
+    print("up", flush=True)
+    sys.stdin.read()
+    node.destroy_node()
+    rclpy.shutdown()
+    """
+)
+
+
+def _datagrams_at(port: int, profile: Path, domain: int, listen: float = 2.0) -> int:
+    """RTPS datagrams a fresh participant with ``profile`` sends to 127.0.0.1:``port`` in
+    its first ``listen`` seconds (its first announcements: every 100 ms)."""
+    env = {k: v for k, v in os.environ.items() if "PROFILES_FILE" not in k}
+    env.update(
+        ROS_DOMAIN_ID=str(domain),
+        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+        FASTRTPS_DEFAULT_PROFILES_FILE=str(profile),
+    )
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind(("127.0.0.1", port))
+    except OSError:
+        sock.close()
+        pytest.skip(f"port {port} is taken")
+    sock.settimeout(0.05)
+    probe = subprocess.Popen(
+        [sys.executable, "-c", _SILENT],
+        env=env,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    count = 0
+    try:
+        assert probe.stdout.readline().strip() == "up"  # its participant exists
+        end = time.monotonic() + listen
+        while time.monotonic() < end:
+            try:
+                data = sock.recv(65536)  # (what came before "up" waits in the socket)
+            except TimeoutError:
+                continue
+            count += data[:4] == b"RTPS"
+    finally:
+        sock.close()
+        probe.stdin.close()
+        probe.wait(timeout=20)
+    return count
+
+
+def test_fleet_profile_makes_a_participant_announce_beyond_rmw_reach(
+    ros_env, tmp_path, monkeypatch
+):
+    """With localhost discovery a participant announces to participant indices 0-31 only,
+    so two participants from index 32 on never discover each other (a fleet of more than
+    32 processes never starts); with the fleet's profile it announces to index 40 too."""
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    domain = ros_env.domain_id
+    extra, _ = fleet_profile_environment(
+        41, {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(domain)}
+    )
+    port = _port(domain, 40)
+    assert _datagrams_at(port, FASTDDS_PROFILE, domain) == 0
+    assert _datagrams_at(port, Path(extra["FASTRTPS_DEFAULT_PROFILES_FILE"]), domain) >= 10
 
 
 class _Probe:

@@ -126,6 +126,7 @@ def _launch_setup(context, *args, **kwargs):
     from launch.events import Shutdown
     from launch_ros.actions import Node
 
+    from formation_control.contract.discovery import fleet_profile_environment
     from formation_control.contract.processes import (
         awaited,
         discovery_environment,
@@ -188,6 +189,8 @@ def _launch_setup(context, *args, **kwargs):
         env = discovery_environment(cfg["discovery"]) if cfg["discovery"] else {}
     except ValueError as exc:
         raise LaunchArgumentError(f"launch argument: {exc}") from None
+    extra, warning = fleet_profile_environment(len(procs), {**os.environ, **env})
+    env.update(extra)
     if record and cfg["only"] and "recorder" not in {p.name for p in procs}:
         bag = None  # recorded on another host
     output = cfg["output"]
@@ -198,6 +201,8 @@ def _launch_setup(context, *args, **kwargs):
             + (f", bag {bag}" if bag else "")
         )
     ]
+    if warning:
+        actions.append(LogInfo(msg=f"formation_control: warning: {warning}"))
     required = awaited(procs)
     exited = set()
 

@@ -12,10 +12,10 @@ from __future__ import annotations
 import gc
 import os
 import sys
-from pathlib import Path
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from formation_control.contract.discovery import FASTDDS_PROFILE
 from formation_control.contract.topics import EDGE_SENSING, MODES, QosSpec
 from formation_control.core.scenario import (
     Scenario,
@@ -125,7 +125,6 @@ def resolve_rate(rate: float, sc: Scenario) -> float:
 
 
 # ------------------------------------------------------------- process set-up
-FASTDDS_PROFILE = Path(__file__).with_name("fastdds_profile.xml")
 _PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 
 

@@ -52,6 +52,7 @@ import sys
 import time
 from pathlib import Path
 
+from formation_control.contract.discovery import fleet_profile_environment
 from formation_control.contract.processes import (
     awaited,
     discovery_environment,
@@ -167,8 +168,15 @@ def run(args, scenario) -> int:
             f"rate {args.rate:g} Hz, duration {args.duration:g} s, "
             f"ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}, output {args.out}"
         )
+        children = _children(args, scenario)
+        # the run's participants: its processes and our listener
+        extra, warning = fleet_profile_environment(len(children) + 1, env)
+        if warning:
+            _say(f"[demo] {warning}", sys.stderr)
+        env.update(extra)
+        os.environ.update(extra)  # our listener too
         profiled = {n for n in os.environ.get("FORMATION_DEMO_PROFILE", "").split(",") if n}
-        for child in _children(args, scenario):
+        for child in children:
             if sigs.received:
                 break
             if child.name in profiled:  # python -m cProfile -o logs/<name>.prof <exe> ...
