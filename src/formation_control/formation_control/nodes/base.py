@@ -152,7 +152,9 @@ class FormationNode(Node):
         self.guard.watch(self.__dict__.get("_early_topics", []))
         latched = qos_profile(QOS_LATCHED)
         self.pub_status = self.create_publisher(String, TOPIC_STATUS, qos_profile(QOS_STATUS))
-        self.create_subscription(String, TOPIC_SCHEDULE, self._on_schedule, latched)
+        self._schedule_sub = self.create_subscription(
+            String, TOPIC_SCHEDULE, self._on_schedule, latched
+        )
         self.create_subscription(String, TOPIC_PHASE, self._on_phase, latched)
         self.create_timer(HEARTBEAT_PERIOD, self.report_status, clock=self._steady)
         self.checkpoint: Checkpoint | None = None  # joining late: the state to go on from
@@ -205,7 +207,12 @@ class FormationNode(Node):
         """What the start barrier still lacks: the schedule, publishers, subscribers."""
         out = []
         if self.schedule is None:
-            out.append(f"the supervisor's schedule on {TOPIC_SCHEDULE}")
+            matched = self._schedule_sub.get_publisher_count()
+            out.append(
+                f"the supervisor's schedule on {TOPIC_SCHEDULE} ("
+                + (f"{matched} publisher matched, nothing received" if matched else "no publisher")
+                + f"; {self.count_publishers(TOPIC_SCHEDULE)} in the graph)"
+            )
         for sub in self.subscriptions:
             topic = sub.topic_name
             if topic in (TOPIC_SCHEDULE, TOPIC_PHASE, TOPIC_REJOIN):
