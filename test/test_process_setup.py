@@ -232,14 +232,22 @@ _ANNOUNCER = textwrap.dedent(
 )
 
 
+def _from(datagram: bytes, pid: int) -> bool:
+    """An RTPS message of a participant of process ``pid``: Fast DDS puts the low 16 bits
+    of the process id, little-endian, in bytes 2-3 of the GUID prefix (message bytes
+    8-19).  Other participants of the domain (a test module before this one that used
+    it, a process still ending) announce to the same ports."""
+    return datagram[:4] == b"RTPS" and datagram[12:14] == (pid & 0xFFFF).to_bytes(2, "little")
+
+
 def _announcements(variant: str, domain: int, listen: float = 4.0) -> list[float]:
     """When a fresh participant's discovery announcements reach another participant's port.
 
     The probe is alone in ``domain``; with localhost discovery Fast DDS sends its
     announcements (SPDP) to the unicast discovery port of each of the first
     participant indices on 127.0.0.1 (7410 + 250 d + 2 i).  This binds the port of
-    an index the probe does not take and records the arrival times of RTPS
-    datagrams, from the first one on.
+    an index the probe does not take and records the arrival times of the probe's
+    RTPS datagrams, from the first one on.
     """
     env = {k: v for k, v in os.environ.items() if "PROFILES_FILE" not in k}
     env.update(
@@ -268,7 +276,7 @@ def _announcements(variant: str, domain: int, listen: float = 4.0) -> list[float
                 data = sock.recv(65536)
             except TimeoutError:
                 continue
-            if data[:4] == b"RTPS":
+            if _from(data, probe.pid):
                 times.append(time.monotonic())
     finally:
         sock.close()
@@ -387,7 +395,7 @@ def _datagrams_at(port: int, profile: Path, domain: int, listen: float = 2.0) ->
                 data = sock.recv(65536)  # (what came before "up" waits in the socket)
             except TimeoutError:
                 continue
-            count += data[:4] == b"RTPS"
+            count += _from(data, probe.pid)
     finally:
         sock.close()
         probe.stdin.close()
