@@ -60,11 +60,9 @@ def main(argv=None) -> int:
         ap.error("--processes must be 2-200 and --seconds positive")
     env = {k: v for k, v in os.environ.items() if "PROFILES_FILE" not in k}
     env.update(ROS_DOMAIN_ID=str(args.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(FASTDDS_PROFILE)
     if args.profile == "fleet":
-        env.pop("FASTRTPS_DEFAULT_PROFILES_FILE")
-        extra, _ = fleet_profile_environment(args.processes, env)
-        env.update(extra or {"FASTRTPS_DEFAULT_PROFILES_FILE": str(FASTDDS_PROFILE)})
+        env.update(fleet_profile_environment(args.processes, env)[0])
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILE))
     print(
         f"bench_discovery: {args.processes} processes, {args.seconds:g} s, domain {args.domain}, "
         f"profile {env['FASTRTPS_DEFAULT_PROFILES_FILE']}"

@@ -31,6 +31,7 @@ __all__ = [
     "FASTDDS_PROFILE",
     "LOCALHOST_MARGIN",
     "LOCALHOST_REACH",
+    "PROFILE_VARS",
     "fleet_profile_environment",
     "localhost_peer_ports",
     "write_localhost_profile",
@@ -45,8 +46,10 @@ LOCALHOST_REACH = 32
 #: a viewer, a run that is ending): they take the lowest free indices too
 LOCALHOST_MARGIN = 16
 
+#: the variables that name a Fast DDS profile file (either one set: the user's choice)
+PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
 _NS = "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"
-_PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 
 
 def localhost_peer_ports(n_processes: int, domain: int) -> list[int]:
@@ -76,43 +79,31 @@ def write_localhost_profile(
     ET.register_namespace("", _NS)
     tree = ET.parse(base)
     ns = {"p": _NS}
+    root = tree.getroot()
     participant = next(
-        (
-            p
-            for p in tree.getroot().findall("p:participant", ns)
-            if p.get("is_default_profile") == "true"
-        ),
+        (p for p in root.findall("p:participant", ns) if p.get("is_default_profile") == "true"),
         None,
     )
     if participant is None:
         participant = ET.SubElement(
-            tree.getroot(),
+            root,
             f"{{{_NS}}}participant",
             {"profile_name": "formation_control_participant", "is_default_profile": "true"},
         )
-    rtps = participant.find("p:rtps", ns)
-    if rtps is None:
-        rtps = ET.SubElement(participant, f"{{{_NS}}}rtps")
-    builtin = rtps.find("p:builtin", ns)
-    if builtin is None:
-        builtin = ET.SubElement(rtps, f"{{{_NS}}}builtin")
-    peers = builtin.find("p:initialPeersList", ns)
-    if peers is None:
-        peers = ET.SubElement(builtin, f"{{{_NS}}}initialPeersList")
+    peers = participant
+    for tag in ("rtps", "builtin", "initialPeersList"):
+        found = peers.find(f"p:{tag}", ns)
+        peers = found if found is not None else ET.SubElement(peers, f"{{{_NS}}}{tag}")
     for port in ports:
         udp = ET.SubElement(ET.SubElement(peers, f"{{{_NS}}}locator"), f"{{{_NS}}}udpv4")
         ET.SubElement(udp, f"{{{_NS}}}address").text = "127.0.0.1"
         ET.SubElement(udp, f"{{{_NS}}}port").text = str(int(port))
     ET.indent(tree)
-    note = ET.Comment(
-        f" {Path(base).name} with localhost discovery beyond rmw's {LOCALHOST_REACH} "
-        "participant indices (formation_control.contract.discovery); generated "
-    )
     text = (
-        '<?xml version="1.0" encoding="UTF-8" ?>\n<!--'
-        + note.text
-        + "-->\n"
-        + ET.tostring(tree.getroot(), encoding="unicode")
+        f'<?xml version="1.0" encoding="UTF-8" ?>\n<!-- {Path(base).name} with localhost '
+        f"discovery beyond rmw's {LOCALHOST_REACH} participant indices "
+        "(formation_control.contract.discovery); generated -->\n"
+        + ET.tostring(root, encoding="unicode")
         + "\n"
     )
     if directory is None:
@@ -145,7 +136,7 @@ def fleet_profile_environment(
     ports = localhost_peer_ports(n_processes, domain) if localhost else []
     if not ports:
         return {}, None
-    chosen = next((var for var in _PROFILE_VARS if var in env), None)
+    chosen = next((var for var in PROFILE_VARS if var in env), None)
     if chosen is not None:
         return {}, (
             f"{n_processes} processes on this host with localhost discovery: Fast DDS "

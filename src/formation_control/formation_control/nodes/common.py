@@ -15,7 +15,7 @@ import sys
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from formation_control.contract.discovery import FASTDDS_PROFILE
+from formation_control.contract.discovery import FASTDDS_PROFILE, PROFILE_VARS
 from formation_control.contract.topics import EDGE_SENSING, MODES, QosSpec
 from formation_control.core.scenario import (
     Scenario,
@@ -125,9 +125,6 @@ def resolve_rate(rate: float, sc: Scenario) -> float:
 
 
 # ------------------------------------------------------------- process set-up
-_PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
-
-
 def use_fastdds_profile(env=None) -> str | None:
     """Point Fast DDS at the package's writer-timing profile unless the user chose one.
 
@@ -136,7 +133,7 @@ def use_fastdds_profile(env=None) -> str | None:
     Returns the profile in force, if any.  See ``fastdds_profile.xml``.
     """
     env = os.environ if env is None else env
-    for var in _PROFILE_VARS:
+    for var in PROFILE_VARS:
         if var in env:
             return env[var] or None
     if not FASTDDS_PROFILE.is_file():

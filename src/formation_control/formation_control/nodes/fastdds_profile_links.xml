@@ -5,8 +5,9 @@
   default profile, fastdds_profile.xml, is tuned for one host.
 
   Only timing changes (the reliable writers' and readers', and the participant's
-  first announcements); QoS still comes from the code.  A lockstep step waits for every sample of the step, and a reader
-  learns that a sample was lost only from the writer's next heartbeat; the
+  first announcements); QoS still comes from the code.  A lockstep step waits for
+  every sample of the step, and a reader learns that a sample was lost only from
+  the writer's next heartbeat; the
   writer then ignores the reader's NACK until the sample's nack-suppression
   time has passed.  So a lost sample costs about one heartbeat period plus the
   nack suppression plus the response delays plus 1.5 round trips.  Here both
