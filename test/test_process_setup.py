@@ -225,11 +225,17 @@ _ANNOUNCER = textwrap.dedent(
     import rclpy
     rclpy.init()
     node = rclpy.create_node("profile_probe_announcer")
+    print("up", flush=True)  # its participant exists
     sys.stdin.read()  # until the test closes it, then a clean exit
     node.destroy_node()
     rclpy.shutdown()
     """
 )
+
+
+def _port(domain: int, index: int) -> int:
+    """The discovery (metatraffic unicast) port of participant ``index`` in ``domain``."""
+    return 7410 + 250 * domain + 2 * index
 
 
 def _from(datagram: bytes, pid: int) -> bool:
@@ -258,7 +264,7 @@ def _announcements(variant: str, domain: int, listen: float = 4.0) -> list[float
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     for index in (2, 3):
         try:
-            sock.bind(("127.0.0.1", 7410 + 250 * domain + 2 * index))
+            sock.bind(("127.0.0.1", _port(domain, index)))
             break
         except OSError:
             continue
@@ -266,7 +272,10 @@ def _announcements(variant: str, domain: int, listen: float = 4.0) -> list[float
         pytest.skip("the discovery ports of participant indices 2 and 3 are taken")
     sock.settimeout(0.05)
     probe = subprocess.Popen(
-        [sys.executable, "-c", _ANNOUNCER, variant], env=env, stdin=subprocess.PIPE
+        [sys.executable, "-c", _ANNOUNCER, variant],
+        env=env,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
     )
     times: list[float] = []
     try:
@@ -302,10 +311,6 @@ def test_profile_keeps_a_new_participant_announcing_through_the_start_up(ros_env
     assert largest_gap(default, 2.5) > 1.5, default
     assert largest_gap(profiled, 2.5) < 0.6, profiled
     assert sum(t <= 2.5 for t in profiled) >= 20, profiled
-
-
-def _port(domain: int, index: int) -> int:
-    return 7410 + 250 * domain + 2 * index
 
 
 def test_a_large_fleet_gets_the_ports_beyond_rmw_localhost_reach():
@@ -349,20 +354,6 @@ def test_fleet_profile_is_the_package_profile_plus_the_peers(tmp_path, monkeypat
     assert extra == {} and "FASTRTPS_DEFAULT_PROFILES_FILE is set" in warning
 
 
-_SILENT = textwrap.dedent(
-    """
-    import sys
-    import rclpy
-    rclpy.init()
-    node = rclpy.create_node("reach_probe")
-    print("up", flush=True)
-    sys.stdin.read()
-    node.destroy_node()
-    rclpy.shutdown()
-    """
-)
-
-
 def _datagrams_at(port: int, profile: Path, domain: int, listen: float = 2.0) -> int:
     """RTPS datagrams a fresh participant with ``profile`` sends to 127.0.0.1:``port`` in
     its first ``listen`` seconds (its first announcements: every 100 ms)."""
@@ -380,7 +371,7 @@ def _datagrams_at(port: int, profile: Path, domain: int, listen: float = 2.0) ->
         pytest.skip(f"port {port} is taken")
     sock.settimeout(0.05)
     probe = subprocess.Popen(
-        [sys.executable, "-c", _SILENT],
+        [sys.executable, "-c", _ANNOUNCER, "as-set"],
         env=env,
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
@@ -388,7 +379,7 @@ def _datagrams_at(port: int, profile: Path, domain: int, listen: float = 2.0) ->
     )
     count = 0
     try:
-        assert probe.stdout.readline().strip() == "up"  # its participant exists
+        assert probe.stdout.readline().strip() == "up"
         end = time.monotonic() + listen
         while time.monotonic() < end:
             try:
