@@ -336,6 +336,77 @@ def test_bag_recorder_checkpoints_and_chunks_hold_every_message(ts, tmp_path):
     assert in_order == written
 
 
+def test_bag_recorder_chunks_are_the_bytes_rosbags_writes(ts, tmp_path, monkeypatch):
+    """The recorder's own chunk writer: the same MCAP file, byte for byte, as the one
+    whose chunks rosbags' ``McapWriter.close_chunk`` writes (many chunks, three
+    channels, log times out of order, a checkpoint and the close)."""
+    import random
+
+    from mcap.reader import make_reader
+
+    import formation_control.bag.writer as writer
+
+    def record(path, close_chunk):
+        monkeypatch.setattr(writer, "_close_chunk", close_chunk)
+        path.parent.mkdir()
+        rng = random.Random(7)
+        bag = writer.BagRecorder(path, typestore=ts, chunk_bytes=1024)
+        topics = ["/robot_1/odom", "/robot_1/control", "/formation/edge_1"]
+        for t in topics:
+            bag.add_topic(t, *contract_topic(t))
+        for n in range(900):
+            raw = b"\x00\x01\x00\x00" + rng.randbytes(rng.randrange(8, 200))
+            bag.write(rng.choice(topics), rng.randrange(10**9, 3 * 10**9), raw)
+            if n == 400:
+                bag.checkpoint()
+        bag.close()
+        return (path / "run.mcap").read_bytes()
+
+    # the same bag name: the file names are in the MCAP metadata
+    ours = record(tmp_path / "ours" / "run", writer._close_chunk)
+    theirs = record(tmp_path / "theirs" / "run", lambda storage: storage.close_chunk())
+    assert ours == theirs
+    with open(tmp_path / "ours" / "run" / "run.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert len(summary.chunk_indexes) > 50 and summary.statistics.message_count == 900
+
+
+def test_tf_poses_are_the_typestores_own_bytes(ts, tmp_path):
+    """``/tf`` from odometry: each pose's message, made from a per-robot template, is
+    the typestore's serialization of the same transform, and reads back as the pose."""
+    import math
+    import random
+
+    from formation_control.bag.tf import TfFromOdometry
+    from formation_control.bag.writer import BagRecorder
+
+    rng = random.Random(3)
+    bag = BagRecorder(tmp_path / "run", typestore=ts)
+    tf = TfFromOdometry(bag, {"robot_1": 0.1, "robot_12": 0.2})
+    for _ in range(50):
+        robot = rng.choice(["robot_1", "robot_12"])
+        stamp = (rng.randrange(0, 2**31), rng.randrange(0, 10**9))
+        pose = (rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(-4, 4))
+        want = tf._serialize(
+            [
+                tf._transform(
+                    tf._types["Time"](sec=stamp[0], nanosec=stamp[1]),
+                    "world",
+                    f"{robot}/base_link",
+                    *pose,
+                )
+            ]
+        )
+        got = tf.pose_cdr(robot, stamp, pose)
+        assert got == want
+        (msg,) = ts.deserialize_cdr(got, "tf2_msgs/msg/TFMessage").transforms
+        assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == stamp
+        assert msg.child_frame_id == f"{robot}/base_link"
+        assert (msg.transform.translation.x, msg.transform.translation.y) == pose[:2]
+        assert msg.transform.rotation.z == math.sin(pose[2] / 2)
+    bag.close()
+
+
 def test_bag_recorder_refuses_existing_output(tmp_path):
     from formation_control.bag.writer import BagRecorder, RecorderError
 

@@ -7,6 +7,7 @@ the :class:`~.writer.BagRecorder` it writes to.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Mapping
 from typing import TYPE_CHECKING
 
@@ -29,6 +30,13 @@ if TYPE_CHECKING:
     from .writer import BagRecorder
 
 __all__ = ["TfFromOdometry"]
+
+
+#: in a serialized TFMessage of one transform: the header's stamp after the CDR
+#: encapsulation and the sequence length; the transform's seven float64 at its end
+_STAMP = struct.Struct("<iI")
+_STAMP_AT = 8
+_TRANSFORM = struct.Struct("<7d")
 
 
 def _qos(spec):
@@ -65,6 +73,7 @@ class TfFromOdometry:
         self._write_tf = bag.writer_for(TOPIC_TF)
         self._write_static = bag.writer_for(TOPIC_TF_STATIC)
         self._static_done = False
+        self._pose_templates: dict[str, bytes] = {}
 
     def _transform(self, stamp, parent: str, child: str, x: float, y: float, phi: float):
         t = self._types
@@ -102,9 +111,32 @@ class TfFromOdometry:
             return None
         return stamp
 
+    def pose_cdr(self, robot: str, stamp: tuple[int, int], pose) -> bytes:
+        """The serialized ``/tf`` message ``world`` -> ``<robot>/base_link`` at
+        ``pose = (x, y, φ)``: the typestore's bytes for the robot's frames, made once,
+        with the stamp and the seven numbers of the transform written in place."""
+        template = self._pose_templates.get(robot)
+        if template is None:
+            zero = self._types["Time"](sec=0, nanosec=0)
+            tf = self._transform(zero, FRAME_WORLD, frame_base(robot), 0.0, 0.0, 0.0)
+            template = self._pose_templates[robot] = self._serialize([tf])
+        raw = bytearray(template)
+        x, y, phi = (float(v) for v in pose)
+        _STAMP.pack_into(raw, _STAMP_AT, stamp[0], stamp[1])
+        # the transform (translation, then rotation) ends the message
+        _TRANSFORM.pack_into(
+            raw,
+            len(raw) - _TRANSFORM.size,
+            x,
+            y,
+            0.0,
+            0.0,
+            0.0,
+            math.sin(phi / 2),
+            math.cos(phi / 2),
+        )
+        return bytes(raw)
+
     def write_pose(self, robot: str, stamp: tuple[int, int], pose, log_ns: int) -> None:
         """``/tf`` ``world`` -> ``<robot>/base_link`` at ``pose = (x, y, φ)``."""
-        t = self._types["Time"](sec=stamp[0], nanosec=stamp[1])
-        x, y, phi = (float(v) for v in pose)
-        tf = self._transform(t, FRAME_WORLD, frame_base(robot), x, y, phi)
-        self._write_tf(log_ns, self._serialize([tf]))
+        self._write_tf(log_ns, self.pose_cdr(robot, stamp, pose))

@@ -26,12 +26,14 @@ from __future__ import annotations
 import os
 import re
 import struct
+from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from functools import lru_cache
-from io import StringIO
+from io import BytesIO, StringIO
 from pathlib import Path
 
+import rosbags.rosbag2.storage_mcap as _storage_mcap
 import rosbags.rosbag2.writer as _rosbags_writer
 from rosbags.interfaces import Qos
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -66,6 +68,68 @@ def _jazzy(metadata_text: str) -> str:
 _MESSAGE = struct.Struct("<BQHIQQ")
 _MESSAGE_OP = 0x05
 _MESSAGE_FIELDS = _MESSAGE.size - 9  # the fixed part of the record's body (after op + length)
+_RECORD_HEAD = struct.Struct("<BQ")  # a record's opcode and body length
+_CHUNK_OP = 0x06
+_MESSAGE_INDEX_OP = 0x07
+_CHUNK_FIELDS = struct.Struct("<QQQI")  # start, end, uncompressed size, CRC (0: none)
+_INDEX_HEAD = struct.Struct("<HI")  # channel id, byte length of the (log time, offset) pairs
+
+
+def _close_chunk(storage: _storage_mcap.McapWriter) -> None:
+    """Write rosbags' pending MCAP chunk and its message indexes, as its ``close_chunk`` does.
+
+    The same bytes and the same chunk-index entry as
+    ``rosbags.rosbag2.storage_mcap.McapWriter.close_chunk``
+    (``test_bag_recorder.py`` compares the two files), built with one ``struct``
+    call per record instead of two ``bytes`` writes per message, and with the
+    file offsets counted instead of asked of the file (each ``tell`` on the
+    buffered file is an ``lseek``).
+    """
+    chunk = storage.chunk
+    data = chunk.bio.getvalue()
+    compressed = storage.compressor(data)
+    compression = storage.compression.encode()
+    body = b"".join(
+        (
+            _CHUNK_FIELDS.pack(chunk.message_start_time, chunk.message_end_time, len(data), 0),
+            struct.pack("<I", len(compression)),
+            compression,
+            struct.pack("<Q", len(compressed)),
+            compressed,
+        )
+    )
+    bio = storage.bio
+    chunk_start = bio.tell()
+    parts = [_RECORD_HEAD.pack(_CHUNK_OP, len(body)), body]
+    chunk_end = position = chunk_start + _RECORD_HEAD.size + len(body)
+    offsets = []
+    for cid, msgs in chunk.msgs.items():
+        offsets.append((cid, position))
+        pairs = [value for entry in msgs for value in entry]
+        index = _INDEX_HEAD.pack(cid, 8 * len(pairs)) + struct.pack(f"<{len(pairs)}Q", *pairs)
+        parts += (_RECORD_HEAD.pack(_MESSAGE_INDEX_OP, len(index)), index)
+        position += _RECORD_HEAD.size + len(index)
+    bio.write(b"".join(parts))
+    entry = BytesIO()
+    entry.write(
+        struct.pack(
+            "<QQQQI",
+            chunk.message_start_time,
+            chunk.message_end_time,
+            chunk_start,
+            chunk_end - chunk_start,
+            10 * len(offsets),
+        )
+    )
+    for cid, offset in offsets:
+        entry.write(struct.pack("<HQ", cid, offset))
+    entry.write(struct.pack("<QI", position - chunk_end, len(compression)))
+    entry.write(compression)
+    entry.write(struct.pack("<QQ", len(compressed), len(data)))
+    storage.chunks.append(entry)
+    storage.chunk = _storage_mcap.PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
+
+
 #: stands for the k-th number of metadata.yaml in its cached text (see _metadata_text)
 _SLOT = 3141592653589793 * 10**4
 _SLOTS = re.compile(r"\b3141592653589793(\d{4})\b")
@@ -282,7 +346,7 @@ class BagRecorder:
             storage.message_end_time = max(storage.message_end_time, last)
             w.min_timestamp = min(w.min_timestamp, first)
             w.max_timestamp = max(w.max_timestamp, last)
-        storage.close_chunk()
+        _close_chunk(storage)
 
     def checkpoint(self) -> None:
         """Flush the pending messages and rewrite ``metadata.yaml`` with the counts so far.
