@@ -66,3 +66,40 @@ def test_cdr_decoders_drop_malformed_and_non_finite():
     assert cv.wrench_from_cdr(inf, RATE) is None
     bad_edge = cv.OdomCodec("a/front", "b/front").edge(3, RATE, (0.0, 0.0), (math.nan, 0.0))
     assert cv.edge_from_cdr(bad_edge, RATE) is None
+
+
+@pytest.mark.parametrize("seed", [None, 3, 7, 21])
+def test_scene_markers_codec_gives_rclpys_bytes(seed):
+    """The visualizer's markers, written into a serialized template, are the
+    MarkerArray that ``scene_markers`` builds (the paper fleet and generated ones
+    of other sizes and graphs), and a scene from a kept layout is the scene."""
+    from pathlib import Path
+
+    from builtin_interfaces.msg import Time
+    from visualization_msgs.msg import MarkerArray
+
+    from formation_control.core.generator import generate_scenario
+    from formation_control.core.scenario import load_scenario, parse_scenario
+    from formation_control.core.scene import scene, scene_layout
+    from formation_control.nodes.visualizer import SceneMarkersCodec, scene_markers
+
+    if seed is None:
+        sc = load_scenario(Path(__file__).resolve().parents[1] / "config" / "paper_scenario.yaml")
+    else:
+        sc = parse_scenario(generate_scenario(seed))
+    layout = scene_layout(sc)
+    codec = SceneMarkersCodec(sc, layout)
+    rng = np.random.default_rng(seed or 0)
+    for _ in range(20):
+        q = rng.normal(size=(sc.n_robots, 3)) * 10.0 ** rng.integers(-3, 3)
+        stamp = Time(sec=int(rng.integers(0, 2**31)), nanosec=int(rng.integers(0, 10**9)))
+        s = scene(sc, q, layout)
+        ref = scene(sc, q)
+        for a, b in zip(vars(s).values(), vars(ref).values()):
+            assert np.array_equal(a, b)
+        got = codec.encode(s, stamp)
+        want = serialize_message(scene_markers(sc, ref, stamp))
+        # rclpy's serializer leaves alignment padding unset: compare what they carry
+        # (the colours read back as float32)
+        assert len(got) == len(want)
+        assert deserialize_message(got, MarkerArray) == deserialize_message(want, MarkerArray)

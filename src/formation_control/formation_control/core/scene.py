@@ -35,16 +35,37 @@ def formation_scale(sc: Scenario) -> float:
     return max(0.1 * span, 0.05)
 
 
-def scene(sc: Scenario, q: np.ndarray) -> Scene:
+@dataclass(frozen=True)
+class SceneLayout:
+    """What every frame of one scenario shares: ``d_ac (N,)``, the desired formation
+    ``desired (N,2)`` centred at the origin, ``edges (M,2)`` and the marker ``scale``."""
+
+    d_ac: np.ndarray
+    desired: np.ndarray
+    edges: np.ndarray
+    scale: float
+
+
+def scene_layout(sc: Scenario) -> SceneLayout:
+    """The :class:`SceneLayout` of ``sc`` (a least-squares solve: made once per run)."""
+    return SceneLayout(
+        np.array([r.d_ac for r in sc.robots]),
+        sc.graph.desired_positions(),
+        np.stack([np.asarray(sc.graph.positive), np.asarray(sc.graph.negative)], axis=1),
+        formation_scale(sc),
+    )
+
+
+def scene(sc: Scenario, q: np.ndarray, layout: SceneLayout | None = None) -> Scene:
     """The frame of the fleet state ``q (N,3)`` = ``(x_A, y_A, φ)`` per robot.
 
     The desired formation is placed where the fleet converges to it: the formation
     (translation-invariant, ``z*`` fixes relative positions only) centred at the
-    front points' current centroid.
+    front points' current centroid.  ``layout``: :func:`scene_layout` of ``sc``
+    (made here when not given).
     """
+    lay = scene_layout(sc) if layout is None else layout
     q = np.asarray(q, dtype=float).reshape(sc.n_robots, 3)
-    d_ac = np.array([r.d_ac for r in sc.robots])
-    front = front_point(q, d_ac)
-    desired = sc.graph.desired_positions() + front.mean(axis=0)
-    edges = np.stack([np.asarray(sc.graph.positive), np.asarray(sc.graph.negative)], axis=1)
-    return Scene(q[:, :2].copy(), q[:, 2].copy(), front, desired, edges, formation_scale(sc))
+    front = front_point(q, lay.d_ac)
+    desired = lay.desired + front.mean(axis=0)
+    return Scene(q[:, :2].copy(), q[:, 2].copy(), front, desired, lay.edges, lay.scale)

@@ -22,8 +22,11 @@ matched its publishers, so the bag has the view from step 0.  It stops on the
 from __future__ import annotations
 
 import math
+import struct
 import sys
 
+import numpy as np
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -39,7 +42,7 @@ from formation_control.contract.topics import (
     topic_path,
 )
 from formation_control.core.scenario import Scenario
-from formation_control.core.scene import Scene, scene
+from formation_control.core.scene import Scene, SceneLayout, scene, scene_layout
 
 from . import conversions as cv
 from .base import FormationNode
@@ -47,7 +50,7 @@ from .common import print_help, qos_profile, wants_help
 from .lifecycle import run_node
 from .params import PARAMS
 
-__all__ = ["VisualizerNode", "main", "scene_markers"]
+__all__ = ["SceneMarkersCodec", "VisualizerNode", "main", "scene_markers"]
 
 FRAME = FRAME_WORLD
 VIS_PARAMS = {
@@ -123,6 +126,73 @@ def scene_markers(sc: Scenario, s: Scene, stamp) -> MarkerArray:
     return out
 
 
+_DOUBLE = struct.Struct("<d")
+_STAMP = struct.Struct("<iI")
+_STAMP_SENTINEL = (1_654_321_987, 987_654_321)
+
+
+class SceneMarkersCodec:
+    """:func:`scene_markers` of one scenario, serialized without building messages.
+
+    Every frame of a run has the same markers, strings and sizes; only the stamp
+    and the robots', front points' and desired formation's coordinates change.
+    The codec serializes the markers of a scene of distinct sentinel numbers once,
+    notes where each sentinel's bytes are, and writes a frame's numbers there:
+    the frame's MarkerArray as rclpy's serializer gives it, but for the alignment
+    padding, which that leaves unset (``test_conversions.py``), at a fraction of
+    the cost of building and serializing some forty message objects per frame.
+    """
+
+    def __init__(self, sc: Scenario, layout: SceneLayout) -> None:
+        n = sc.n_robots
+        sentinel = iter(1.0e6 + 1.000_001 * k + math.pi * 1e-7 for k in range(7 * n))
+        base = np.array([[next(sentinel), next(sentinel)] for _ in range(n)])
+        heading = np.array([0.1 + 0.01 * k + math.e * 1e-7 for k in range(n)])
+        front = np.array([[next(sentinel), next(sentinel)] for _ in range(n)])
+        desired = np.array([[next(sentinel), next(sentinel)] for _ in range(n)])
+        probe = Scene(base, heading, front, desired, layout.edges, layout.scale)
+        stamp = Time(sec=_STAMP_SENTINEL[0], nanosec=_STAMP_SENTINEL[1])
+        self.template = serialize_message(scene_markers(sc, probe, stamp))
+
+        def where(pattern: bytes) -> list[int]:
+            at, found = self.template.find(pattern), []
+            while at >= 0:
+                found.append(at)
+                at = self.template.find(pattern, at + 1)
+            if not found:
+                raise RuntimeError("a marker field is missing from the serialized markers")
+            return found
+
+        self.stamp_at = where(_STAMP.pack(*_STAMP_SENTINEL))
+        # one slot per number of a frame, in the order of :meth:`_numbers`
+        self.slots = [
+            where(_DOUBLE.pack(v))
+            for v in self._numbers(Scene(base, heading, front, desired, layout.edges, 0.0))
+        ]
+
+    @staticmethod
+    def _numbers(s: Scene) -> list[float]:
+        half = s.heading / 2.0
+        return [
+            *s.base.ravel().tolist(),
+            *np.sin(half).tolist(),
+            *np.cos(half).tolist(),
+            *s.front.ravel().tolist(),
+            *s.desired.ravel().tolist(),
+        ]
+
+    def encode(self, s: Scene, stamp: Time) -> bytes:
+        """The serialized ``MarkerArray`` of ``s`` at ``stamp``."""
+        raw = bytearray(self.template)
+        for at in self.stamp_at:
+            _STAMP.pack_into(raw, at, stamp.sec, stamp.nanosec)
+        pack = _DOUBLE.pack_into
+        for slot, value in zip(self.slots, self._numbers(s)):
+            for at in slot:
+                pack(raw, at, value)
+        return bytes(raw)
+
+
 class VisualizerNode(FormationNode):
     FLEET = False  # a viewer: started at any time, nobody waits for it
 
@@ -138,6 +208,8 @@ class VisualizerNode(FormationNode):
         self.pub_markers = self.create_publisher(MarkerArray, TOPIC_MARKERS, view)
         self.pub_paths = [self.create_publisher(Path, topic_path(n), view) for n in self.names]
         self.paths = [Path() for _ in self.names]
+        self.layout = scene_layout(sc)
+        self.markers = SceneMarkersCodec(sc, self.layout)
         for p in self.paths:
             p.header.frame_id = FRAME
         self.samples: dict[int, dict[int, tuple]] = {}  # log period -> robot -> q
@@ -178,16 +250,14 @@ class VisualizerNode(FormationNode):
             self._publish(period, per)
 
     def _publish(self, period: int, per: dict) -> None:
-        import numpy as np
-
         self.last_period = period
         for old in [p for p in self.samples if p <= period]:
             del self.samples[old]
         k = min(kq[0] for kq in per.values())
         stamp = cv.step_to_time(k, self.schedule.rate)
         q = np.array([per[i][1] for i in range(len(self.names))])
-        s = scene(self.sc, q)
-        self._send(self.pub_markers, scene_markers(self.sc, s, stamp))
+        s = scene(self.sc, q, self.layout)
+        self._send(self.pub_markers, self.markers.encode(s, stamp))
         self.frames += 1
         if (self.frames - 1) % self.path_every:
             return
@@ -210,7 +280,7 @@ class VisualizerNode(FormationNode):
             pub.publish(msg)
             return
         if len(self._held) < HOLD_MAX:
-            self._held.append((pub, serialize_message(msg)))
+            self._held.append((pub, msg if isinstance(msg, bytes) else serialize_message(msg)))
         if self._hold_timer is None:
             self._hold_timer = self.create_timer(HOLD_CHECK, self._flush, clock=self._steady)
         self._flush()
