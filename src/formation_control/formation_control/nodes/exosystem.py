@@ -7,10 +7,14 @@ publishes ``/robot_i/disturbance`` = d_i(t_k) for k = 0..K, advancing
 
 Lockstep: runs ahead of the plants by at most ``window`` steps (default 200,
 below the disturbance QoS depth 1000), paced by the supervisor's ``/clock``
-(the progress of the slowest robot).  Realtime: publishes d(t_k) on a timer
-at the rate (ROS clock; see ``robot.py`` for the clock); a restarted exosystem
-process rejoins a running real-time run on the supervisor's run time, stepping
-w from w(0) to it (the same steps as the first process made).
+(the progress of the slowest robot), in slices of at most ``PUMP_BUDGET`` s of
+publishing per callback: the first window of a large fleet is thousands of
+writes, and one callback that long would starve the node's heartbeat (the
+supervisor's watchdog would name it silent) and every other callback.
+Realtime: publishes d(t_k) on a timer at the rate (ROS clock; see ``robot.py``
+for the clock); a restarted exosystem process rejoins a running real-time run on
+the supervisor's run time, stepping w from w(0) to it (the same steps as the
+first process made).
 
 Parameters: ``scenario``, ``mode``, ``rate`` (0 = scenario's),
 ``expect_recorder``, ``window``, and rclpy's ``use_sim_time``.
@@ -19,6 +23,7 @@ Parameters: ``scenario``, ``mode``, ``rate`` (0 = scenario's),
 from __future__ import annotations
 
 import sys
+import time
 
 from geometry_msgs.msg import WrenchStamped
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -44,6 +49,8 @@ from .lifecycle import run_node
 from .params import PARAMS, scenario_or_schedule
 
 __all__ = ["ExosystemNode", "main"]
+
+PUMP_BUDGET = 0.05  # s of lockstep publishing per callback before the executor's other work
 
 EXO_PARAMS = {"window": (200, "lockstep: steps the exosystem may run ahead of the slowest robot")}
 
@@ -80,6 +87,9 @@ class ExosystemNode(FormationNode):
         )
         self.k = 0  # next step to publish
         self.progress = 0
+        # the rest of a window after a slice: once the executor has run what is ready
+        self._more = self.create_timer(1e-4, self._pump_more, clock=self._steady)
+        self._more.cancel()
         self._codecs = [cv.WrenchCodec(frame_base(name)) for name in self.names]
 
     def _on_clock(self, msg: ClockMsg) -> None:
@@ -109,11 +119,22 @@ class ExosystemNode(FormationNode):
         self.k = k + 1
 
     def _pump(self) -> None:
+        """Lockstep: publish up to ``window`` steps ahead of ``/clock``, one slice of at
+        most ``PUMP_BUDGET`` s (at least one step) now and the rest after the other
+        ready callbacks; the steps and messages do not depend on the slicing."""
         if not self.ready or self.mode != "lockstep":
             return
         last = min(self.schedule.n_steps, self.progress + self.window)
+        until = time.monotonic() + PUMP_BUDGET
         while self.k <= last:
             self._publish_one()
+            if self.k <= last and time.monotonic() > until:
+                self._more.reset()
+                return
+
+    def _pump_more(self) -> None:
+        self._more.cancel()
+        self._pump()
 
     def _rt_tick(self) -> None:
         sch = self.schedule
