@@ -220,6 +220,60 @@ def test_an_unnamed_endpoint_that_leaves_ends_the_retries():
     assert not guard.unnamed and retry.is_canceled() and guard.foreign == 0
 
 
+def test_a_nameless_report_is_withdrawn_when_the_owners_name_comes_late(monkeypatch):
+    """On a loaded machine a node's name can come after ``UNNAMED_GRACE``: the endpoint
+    is reported, its topic read at every tick, and the report withdrawn (logged, the
+    callback told) once the name is the owner's; a late name of another node, or an
+    endpoint that leaves without one, leaves the report standing."""
+    from types import SimpleNamespace
+
+    from formation_control.core.scenario import load_scenario
+    from formation_control.nodes import guard as guard_mod
+
+    monkeypatch.setattr(guard_mod, "UNNAMED_GRACE", 0.0)
+
+    def nameless(gid):
+        return SimpleNamespace(
+            node_name="_NODE_NAME_UNKNOWN_", node_namespace="", endpoint_gid=[gid]
+        )
+
+    endpoints = {
+        "/robot_1/control": [nameless(1)],
+        "/robot_1/odom": [nameless(2)],
+        "/formation/phase": [nameless(3)],
+    }
+    logs = {"warning": [], "info": []}
+    withdrawn = []
+    node = SimpleNamespace(
+        create_timer=lambda *a, **k: SimpleNamespace(
+            cancel=lambda: None, is_canceled=lambda: True, reset=lambda: None
+        ),
+        count_publishers=lambda topic: len(endpoints.get(topic, [])),
+        get_publishers_info_by_topic=lambda topic: list(endpoints.get(topic, [])),
+        get_logger=lambda: SimpleNamespace(
+            warning=logs["warning"].append, info=logs["info"].append
+        ),
+    )
+    guard = guard_mod.PublisherGuard(node, load_scenario(SCENARIO), on_withdrawn=withdrawn.append)
+    guard.watch(endpoints)
+    guard.check()
+    assert guard.foreign == 3 and len(guard.nameless) == 3
+    assert all("no node name" in w for w in logs["warning"])
+    late = endpoints["/robot_1/control"][0]
+    late.node_name, late.node_namespace = "controller", "/robot_1"  # the owner, late
+    other = endpoints["/robot_1/odom"][0]
+    other.node_name, other.node_namespace = "rogue", "/"  # another node
+    endpoints["/formation/phase"] = []  # gone without a name
+    guard._tick()
+    assert guard.foreign == 2 and not guard.nameless
+    assert [f.topic for f in withdrawn] == ["/robot_1/control"]
+    assert {f.topic for f in guard.found} == {"/robot_1/odom", "/formation/phase"}
+    assert len(logs["info"]) == 1 and "is /robot_1/controller" in logs["info"][0]
+    assert "not foreign" in logs["info"][0]
+    guard._tick()  # the owner is known now: nothing more
+    assert guard.foreign == 2 and len(withdrawn) == 1 and len(logs["warning"]) == 3
+
+
 def test_the_timer_looks_at_a_budget_of_topics_per_tick_in_turn(monkeypatch):
     from types import SimpleNamespace
 

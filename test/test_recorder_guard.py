@@ -79,3 +79,37 @@ def test_the_recorder_flags_a_foreign_publisher_in_the_bag(rclpy_ctx, tmp_path):
     lines = [w for w in cov["warnings"] if "foreign publisher" in w]
     assert len(lines) == 2 and all("node /intruder/rogue" in w for w in lines), cov
     assert cov["foreign_publishers"] == found and not cov["complete"]
+
+
+def test_a_withdrawn_report_leaves_the_bags_foreign_publishers(tmp_path):
+    """The recorder's bookkeeping of the guard's reports: a withdrawn one (its name came
+    late and was the owner's) leaves ``custom_data.foreign_publishers``, the others stay."""
+    import json
+    from types import SimpleNamespace
+
+    pytest.importorskip("rclpy")
+    from formation_control.bag.writer import FOREIGN_KEY
+    from formation_control.nodes.guard import ForeignPublisher
+    from formation_control.nodes.recorder import RecorderNode
+
+    custom = {}
+    rec = SimpleNamespace(
+        foreign=[],
+        _flagged=[],
+        _clock_ns=5 * 10**9,
+        bag=SimpleNamespace(set_custom_data=custom.__setitem__),
+    )
+    late = ForeignPublisher("/robot_1/control", "(no ROS node name)", "no node name", b"1", 0.0)
+    rogue = ForeignPublisher("/robot_1/odom", "/rogue", "not", b"2", 0.0)
+    RecorderNode._flag(rec, late)
+    RecorderNode._flag(rec, rogue)
+    assert [f["topic"] for f in json.loads(custom[FOREIGN_KEY])] == [
+        "/robot_1/control",
+        "/robot_1/odom",
+    ]
+    RecorderNode._unflag(rec, late)
+    assert json.loads(custom[FOREIGN_KEY]) == [
+        {"topic": "/robot_1/odom", "node": "/rogue", "why": "not", "seen_at": 5.0}
+    ]
+    RecorderNode._unflag(rec, late)  # once only
+    assert len(rec.foreign) == len(rec._flagged) == 1

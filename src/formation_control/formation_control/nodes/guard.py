@@ -24,7 +24,11 @@ shutdown).  Foreign is
   owner's name: the owner has one publisher per topic);
 * an endpoint whose participant announced no ROS node name for
   ``UNNAMED_GRACE`` s (a plain DDS writer; a ROS node's name follows its
-  endpoints within a fraction of a second).
+  endpoints within a fraction of a second on a quiet machine).  Such a report
+  is provisional: the timer reads that topic's endpoints at every tick while the
+  endpoint is there, and if its name then turns out to be the owner's (on a
+  machine loaded with a large fleet it can come seconds late) the report is
+  withdrawn, logged, and the ``on_withdrawn`` callback told.
 
 It detects and names; it does not refuse a foreign message: rclpy 7.1.6 gives
 a callback no publisher identity (docs/threat_model.md).  Nothing
@@ -59,6 +63,7 @@ BUDGET = 32  # topics looked at per timer tick, in turn
 UNNAMED_GRACE = 2.0  # s an endpoint may stay without a node name before it is reported
 RETRY_PERIOD = 0.05  # s between checks while an endpoint's node name is not in the graph yet
 _UNKNOWN = "_NODE_NAME_UNKNOWN_"
+_NAMELESS = "(no ROS node name)"  # the node of a report of an endpoint without a name
 
 
 class ForeignPublisher(NamedTuple):
@@ -80,14 +85,18 @@ class PublisherGuard:
         sc: Scenario,
         period: float = CHECK_PERIOD,
         on_found: Callable[[ForeignPublisher], None] | None = None,
+        on_withdrawn: Callable[[ForeignPublisher], None] | None = None,
     ) -> None:
         self.node = node
         self.sc = sc
         self.on_found = on_found  # called with each reported endpoint, after its log line
+        self.on_withdrawn = on_withdrawn  # called with a nameless report found the owner's
         self.expected: dict[str, str] = {}  # topic -> the owner's node path
         self.owner_gid: dict[str, bytes] = {}  # topic -> the owner's (first) endpoint
         self.known: set[tuple[str, bytes]] = set()  # (topic, gid) judged already
         self.unnamed: dict[tuple[str, bytes], float] = {}  # first seen without a name
+        # reported without a name, still in the graph: read again until named or gone
+        self.nameless: dict[tuple[str, bytes], ForeignPublisher] = {}
         self.found: list[ForeignPublisher] = []
         self.counts: dict[str, int] = {}  # topic -> publishers when its endpoints were read
         self.evented: set[str] = set()  # topics whose subscription's matched event checks them
@@ -135,6 +144,8 @@ class PublisherGuard:
 
     def _tick(self) -> None:
         self._ticks += 1
+        for topic in dict.fromkeys(topic for topic, _ in self.nameless):
+            self.check_topic(topic)
         polled = [t for t in self.expected if t not in self.evented]
         if not polled:
             return
@@ -166,10 +177,14 @@ class PublisherGuard:
         present = {bytes(info.endpoint_gid) for info in infos}
         for key in [k for k in self.unnamed if k[0] == topic and k[1] not in present]:
             del self.unnamed[key]
+        for key in [k for k in self.nameless if k[0] == topic and k[1] not in present]:
+            del self.nameless[key]  # gone without a name: the report stands
         for info in infos:
             gid = bytes(info.endpoint_gid)
             key = (topic, gid)
             if key in self.known:
+                if key in self.nameless and info.node_name != _UNKNOWN:
+                    self._named_late(self.nameless.pop(key), info, owner)
                 continue
             now = time.monotonic()
             if info.node_name == _UNKNOWN:
@@ -178,7 +193,7 @@ class PublisherGuard:
                     if self.retry.is_canceled():
                         self.retry.reset()
                     continue  # a ROS node's name is on its way
-                name, why = "(no ROS node name)", f"no node name for {UNNAMED_GRACE:g} s"
+                name, why = _NAMELESS, f"no node name for {UNNAMED_GRACE:g} s"
             else:
                 name = node_path(info.node_name, info.node_namespace)
                 if name == owner and topic not in self.owner_gid:
@@ -191,8 +206,26 @@ class PublisherGuard:
             self.unnamed.pop(key, None)
             self._report(ForeignPublisher(topic, name, why, gid, now), owner)
 
+    def _named_late(self, f: ForeignPublisher, info, owner: str) -> None:
+        """A nameless report whose endpoint has its node name now: withdrawn if that is
+        the owner (and the owner has no endpoint on the topic yet)."""
+        name = node_path(info.node_name, info.node_namespace)
+        if name != owner or f.topic in self.owner_gid:
+            return  # another node (or a second one under the owner's name): still foreign
+        self.owner_gid[f.topic] = f.gid
+        self.found.remove(f)
+        late = time.monotonic() - f.seen_at + UNNAMED_GRACE
+        self.node.get_logger().info(
+            f"the publisher on {f.topic} reported without a node name is {owner} (its name "
+            f"came {late:.1f} s after it): not foreign; {self.foreign} foreign so far"
+        )
+        if self.on_withdrawn is not None:
+            self.on_withdrawn(f)
+
     def _report(self, f: ForeignPublisher, owner: str) -> None:
         self.found.append(f)
+        if f.node == _NAMELESS:
+            self.nameless[(f.topic, f.gid)] = f
         detail = f"expected only {owner}" if f.why == "not" else f"{f.why}; expected {owner}"
         self.node.get_logger().warning(
             f"foreign publisher on {f.topic}: node {f.node} ({detail}; {self.foreign} foreign "

@@ -182,13 +182,14 @@ class RecorderNode(Node):
         # foreign publishers on the recorded topics: named in the log and in the bag's
         # custom_data (the analysis reports them; their messages cannot be told apart)
         self.foreign: list[dict] = []
+        self._flagged: list[tuple[str, bytes]] = []  # (topic, gid) of each entry of foreign
         self.guard: PublisherGuard | None = None
         if scenario:
             sc = recorded_scenario(scenario)
             d_ac = {r.name: float(r.d_ac) for r in sc.robots}
             self.tf = TfFromOdometry(self.bag, d_ac)
             self._odom_robot = {topic_odom(name): name for name in d_ac}
-            self.guard = PublisherGuard(self, sc, on_found=self._flag)
+            self.guard = PublisherGuard(self, sc, on_found=self._flag, on_withdrawn=self._unflag)
             self.guard.watch(topics)
         self.discover = not topics
         for topic in topics:
@@ -331,7 +332,17 @@ class RecorderNode(Node):
         self.foreign.append(
             {"topic": found.topic, "node": found.node, "why": found.why, "seen_at": at}
         )
+        self._flagged.append((found.topic, found.gid))
         self.bag.set_custom_data(FOREIGN_KEY, json.dumps(self.foreign))
+
+    def _unflag(self, found) -> None:
+        """A nameless report withdrawn (its name came late and is the owner's): out of
+        ``custom_data.foreign_publishers`` again."""
+        key = (found.topic, found.gid)
+        if key in self._flagged:
+            i = self._flagged.index(key)
+            del self._flagged[i], self.foreign[i]
+            self.bag.set_custom_data(FOREIGN_KEY, json.dumps(self.foreign))
 
     # ---- stopping
     def _on_phase(self, raw: bytes) -> None:
