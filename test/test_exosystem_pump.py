@@ -66,3 +66,28 @@ def test_the_window_in_one_step_slices_lets_the_fleet_run_and_gives_the_referenc
         assert all(n.dropped == 0 for n in nodes.values())
     finally:
         destroy(nodes)
+
+
+def test_a_long_window_sends_the_heartbeat_between_its_slices(rclpy_module, monkeypatch):
+    """The exosystem sends its status between slices when one is due (here: always),
+    whether or not the executor ran the heartbeat's timer meanwhile: statuses with the
+    steps of the first window (1..200) go out while it is published."""
+    from formation_control.nodes import base, exosystem
+    from formation_control.nodes.inprocess import destroy, run_inprocess
+
+    monkeypatch.setattr(exosystem, "PUMP_BUDGET", 0.0)
+    monkeypatch.setattr(base, "KEEP_ALIVE_PERIOD", 0.0)
+    steps = []
+    report = exosystem.ExosystemNode.report_status
+
+    def counted(self):
+        steps.append(self.k)
+        report(self)
+
+    monkeypatch.setattr(exosystem.ExosystemNode, "report_status", counted)
+    _sc, nodes, _wall, ok = run_inprocess(str(SCENARIO), duration=0.3, timeout=300)
+    try:
+        assert ok, "the run did not finish"
+        assert len([k for k in steps if 0 < k <= 200]) >= 150, steps[:20]
+    finally:
+        destroy(nodes)

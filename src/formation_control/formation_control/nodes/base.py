@@ -69,6 +69,7 @@ from .params import declare
 #: this process's instance in the fleet's status reports (a restart is a new one)
 INSTANCE = uuid.uuid4().hex[:12]
 WAIT_LOG_PERIOD = 3.0  # s between "waiting for ..." lines before the start
+KEEP_ALIVE_PERIOD = HEARTBEAT_PERIOD  # s: a long callback sends the heartbeat this often
 #: the start's first arrival in this process (monotonic, system time) by the run's
 #: ``start_time``: every node of a process times its steps from it.  A node's own
 #: start callback can run well after its process-mates' (one executor thread), and a
@@ -185,6 +186,16 @@ class FormationNode(Node):
         name = self.get_fully_qualified_name()
         st = Status(name, self.process, self.fleet_state, self.k, detail, INSTANCE, *_where())
         self.pub_status.publish(String(data=st.to_json()))
+        self._status_at = time.monotonic()
+
+    _status_at = 0.0  # monotonic time of the last status sent
+
+    def keep_alive(self) -> None:
+        """The heartbeat now if one is due: for long work in a callback, where the
+        heartbeat's timer may not get its turn (on a loaded machine rclpy's
+        EventsExecutor ran it seconds late behind a stream of short callbacks)."""
+        if time.monotonic() - self._status_at >= KEEP_ALIVE_PERIOD:
+            self.report_status()
 
     k = -1  # the node's step (subclasses keep their own)
 

@@ -10,7 +10,9 @@ below the disturbance QoS depth 1000), paced by the supervisor's ``/clock``
 (the progress of the slowest robot), in slices of at most ``PUMP_BUDGET`` s of
 publishing per callback: the first window of a large fleet is thousands of
 writes, and one callback that long would starve the node's heartbeat (the
-supervisor's watchdog would name it silent) and every other callback.
+supervisor's watchdog would name it silent) and every other callback.  Between
+two slices it also sends its heartbeat when one is due (``keep_alive``): on a
+loaded machine the heartbeat's timer can still fall seconds behind.
 Realtime: publishes d(t_k) on a timer at the rate (ROS clock; see ``robot.py``
 for the clock); a restarted exosystem process rejoins a running real-time run on
 the supervisor's run time, stepping w from w(0) to it (the same steps as the
@@ -129,6 +131,7 @@ class ExosystemNode(FormationNode):
         while self.k <= last:
             self._publish_one()
             if self.k <= last and time.monotonic() > until:
+                self.keep_alive()
                 self._more.reset()
                 return
 
