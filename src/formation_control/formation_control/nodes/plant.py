@@ -271,7 +271,7 @@ class RealtimePlant:
 
     def __init__(self, plant: PlantNode):
         self.plant = plant
-        self.u: tuple = (0.0, 0.0)
+        self.u: tuple | None = None  # none until the robot's controller has computed
         self.d: tuple | None = None
         self.nbr: dict[int, OdomSample] = {}  # the latest odom of each neighbour
         self.timer = None
@@ -298,6 +298,16 @@ class RealtimePlant:
         sch = p.schedule
         if p.k >= sch.n_steps or self.d is None:
             return
+        # the plant steps only with its own controller running: the start (or a
+        # rejoin) reaches the two nodes in separate callbacks, and a plant that went on
+        # alone integrated d uncompensated until the controller's first u kicked it back
+        if p.link is None:
+            if self.u is None:
+                return
+        elif not p.link.controller.running:
+            return
+        elif p.k < p.link.controller.k:
+            p.k = p.link.controller.k  # the pair goes on from the later start (held till then)
         k_now = min(step_index(p.now_seconds(), sch.rate), sch.n_steps)
         # catch up every elapsed step (at most CATCH_UP_S of them per tick): the plant's
         # time follows the wall clock even when this process got no CPU for a while
