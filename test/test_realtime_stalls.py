@@ -101,3 +101,32 @@ def test_a_plant_does_not_step_before_its_controller_runs(rclpy_module, monkeypa
     finally:
         for n in nodes.values():
             n.destroy_node()
+
+
+def test_a_run_whose_processes_all_stalled_still_reaches_its_last_step(rclpy_module):
+    """Every node stalls for 2.5 s, 0.5 s into a 1.5 s run: when they wake the duration
+    has long passed, and the robots catch up their steps before the run ends."""
+    stalled: list[float] = []
+
+    def setup(nodes, ex):
+        sup = nodes["supervisor"]
+
+        def stall():
+            if not stalled and sup.started:
+                stalled.append(time.monotonic())
+                time.sleep(2.5)
+
+        sup.create_timer(0.5, stall)
+
+    sc, nodes, ok = _run_realtime(duration=1.5, setup=setup)
+    try:
+        assert ok and stalled, "the run did not finish, or nothing stalled"
+        n = int(1.5 * RATE)
+        assert all(nodes[f"{r.name}/plant"].k == n for r in sc.robots), [
+            nodes[f"{r.name}/plant"].k for r in sc.robots
+        ]
+        assert max(nodes["supervisor"].progress.values()) >= n
+        assert min(nodes["supervisor"].progress.values()) >= n
+    finally:
+        for n_ in nodes.values():
+            n_.destroy_node()

@@ -325,6 +325,8 @@ class RealtimePlant:
                 p.link.compute(publish=j == n - 1)
                 p.advance(self.u, self.d, self.d)
             self.sense(publish=True)
+            if p.k >= sch.n_steps:  # the final step's u and estimates: the robot's end report
+                p.link.compute(publish=True)
             return
         for _ in range(n):
             p.advance(self.u, self.d, self.d)

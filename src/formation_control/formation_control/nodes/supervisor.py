@@ -19,9 +19,9 @@
    step), published whenever it advances.  Realtime — the time elapsed since
    the start on this host's monotonic clock, published at the log rate.
 4. Announces ``mismatch`` and ``adaptation`` when the sim time reaches those
-   times, ``finished`` when every robot reported the final step (realtime:
-   or 1 s after the sim time passed the duration), lingers ``linger`` s so the
-   latched phase reaches everyone, and exits.
+   times, ``finished`` when every robot reported the final step (realtime: or,
+   past the duration, once no robot's step advanced for 1 s), lingers ``linger``
+   s so the latched phase reaches everyone, and exits.
 5. Watchdog: a node of which no process-mate (a node of the same process
    instance, itself included) has reported for ``watchdog_timeout`` s is named
    (its process, its last step), the longest silent first, and only while
@@ -174,6 +174,8 @@ class SupervisorNode(FormationNode):
         self.announced: list[str] = []
         self.clock_step = -1
         self._wall0 = 0.0
+        self._past_end: float | None = None  # realtime: when a tick first saw the duration passed
+        self._advanced = 0.0  # realtime: when a robot's reported step last advanced (monotonic)
         self.schedule = self.own_schedule
         self.h = 1.0 / self.own_schedule.rate
         self.pub_schedule.publish(String(data=self.own_schedule.to_json()))
@@ -372,7 +374,9 @@ class SupervisorNode(FormationNode):
             return
         if not self.started or self.failure is not None:
             return
-        self.progress[name] = max(self.progress[name], got[0])
+        if got[0] > self.progress[name]:
+            self.progress[name] = got[0]
+            self._advanced = time.monotonic()
         slowest = min(self.progress.values())
         if self.schedule.mode == "lockstep" and slowest >= 0:
             self._publish_clock(slowest)
@@ -384,9 +388,17 @@ class SupervisorNode(FormationNode):
         k = step_index(time.monotonic() - self._wall0, sch.rate)
         self._publish_clock(min(k, sch.n_steps + sch.log_every))
         # every node's step 0 is the start's arrival there, a little after ours: the
-        # robots' final estimates end the run (_on_estimates); this is for a lost one
-        if k > sch.n_steps + sch.log_every + step_index(RT_END_GRACE, sch.rate):
-            self._announce("finished")
+        # robots' final estimates end the run (_on_estimates); this is for a lost one,
+        # a robot that no longer advances.  The grace counts from the later of the
+        # first tick that saw the end passed and a robot's last advance: after the
+        # machine stalled, every process wakes late together and the robots catch up
+        # their steps instead of being cut off
+        if k > sch.n_steps + sch.log_every:
+            now = time.monotonic()
+            if self._past_end is None:
+                self._past_end = now
+            elif now - max(self._past_end, self._advanced) > RT_END_GRACE:
+                self._announce("finished")
 
 
 def main(args=None) -> int:
