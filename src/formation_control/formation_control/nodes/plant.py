@@ -15,8 +15,8 @@ strategies behind the same interface (``on_control``, ``on_disturbance``,
   runs once ``u_k``, ``d_k`` and ``d_{k+1}`` are in (bit-compatible with
   ``simulate_sampled``); edge k goes out once the negative end's odom (k) is in.
 * :class:`RealtimePlant`: a timer at the rate integrates every elapsed step with
-  the latest ``u`` and ``d`` held (zero-order hold) and publishes the tick's last
-  state and edges.
+  the latest ``u`` and ``d`` held (zero-order hold), once its controller runs, and
+  publishes the tick's last state and edges.
 """
 
 from __future__ import annotations
