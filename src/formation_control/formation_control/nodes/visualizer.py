@@ -145,7 +145,7 @@ class SceneMarkersCodec:
 
     def __init__(self, sc: Scenario, layout: SceneLayout) -> None:
         n = sc.n_robots
-        sentinel = iter(1.0e6 + 1.000_001 * k + math.pi * 1e-7 for k in range(7 * n))
+        sentinel = iter(1.0e6 + 1.000_001 * k + math.pi * 1e-7 for k in range(6 * n))
         base = np.array([[next(sentinel), next(sentinel)] for _ in range(n)])
         heading = np.array([0.1 + 0.01 * k + math.e * 1e-7 for k in range(n)])
         front = np.array([[next(sentinel), next(sentinel)] for _ in range(n)])
@@ -165,10 +165,7 @@ class SceneMarkersCodec:
 
         self.stamp_at = where(_STAMP.pack(*_STAMP_SENTINEL))
         # one slot per number of a frame, in the order of :meth:`_numbers`
-        self.slots = [
-            where(_DOUBLE.pack(v))
-            for v in self._numbers(Scene(base, heading, front, desired, layout.edges, 0.0))
-        ]
+        self.slots = [where(_DOUBLE.pack(v)) for v in self._numbers(probe)]
 
     @staticmethod
     def _numbers(s: Scene) -> list[float]:
