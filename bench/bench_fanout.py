@@ -67,10 +67,7 @@ if role == "writer":
         if wait > 0:
             time.sleep(wait)
     c1, t1 = cpu(), time.monotonic()
-    end = time.monotonic() + 10
-    while pub.wait_for_all_acked is not None and time.monotonic() < end:
-        if pub.wait_for_all_acked(rclpy.duration.Duration(seconds=0.5)):
-            break
+    pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))  # the readers got it all
     report = {"role": role, "cpu": c1 - c0, "publish": in_publish, "wall": t1 - t0, "sent": total}
     print(json.dumps(report), flush=True)
 else:
