@@ -76,9 +76,10 @@ def test_a_plant_does_not_step_before_its_controller_runs(rclpy_module, monkeypa
         if self.robot_id == "robot_1" and self._started and not self.running:
             if not release:
                 release.append(time.monotonic() + held)
-                self.create_timer(0.01, lambda: self._try_begin())
+                self._retry = self.create_timer(0.01, lambda: self._try_begin())
             if time.monotonic() < release[0]:
                 return
+            self._retry.cancel()
         begin(self)
 
     def counted_advance(self, *args):
@@ -125,7 +126,7 @@ def test_a_run_whose_processes_all_stalled_still_reaches_its_last_step(rclpy_mod
         assert all(nodes[f"{r.name}/plant"].k == n for r in sc.robots), [
             nodes[f"{r.name}/plant"].k for r in sc.robots
         ]
-        assert max(nodes["supervisor"].progress.values()) >= n
+        # and the supervisor heard every robot's final step (the run ended on it)
         assert min(nodes["supervisor"].progress.values()) >= n
     finally:
         for n_ in nodes.values():
