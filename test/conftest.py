@@ -3,7 +3,8 @@
 Every test that talks DDS, in this process (rclpy) or in child processes, uses
 the :func:`ros_env` fixture.  It takes a ``ROS_DOMAIN_ID`` that no other test
 module on this machine holds (a lock file per domain id, held while the module
-runs, so concurrent suites cannot collide), sets it and
+runs, so concurrent suites cannot collide) and that no earlier module of this
+session took (what a module leaves in discovery stays out of the next), sets it and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` in ``os.environ`` for the module
 (children inherit them) and restores the environment afterwards.  Before and
 after, it removes the Fast DDS shared-memory files of participants that died
@@ -14,6 +15,7 @@ SIGKILL processes on purpose; ``tools/fastdds_shm.py``).
 from __future__ import annotations
 
 import fcntl
+import itertools
 import os
 import tempfile
 import time
@@ -40,9 +42,15 @@ class RosEnv:
         return env
 
 
+_MODULES = itertools.count()  # the modules of this session that took a domain so far
+
+
 def _lock_free_domain() -> tuple[int, object]:
     LOCK_DIR.mkdir(parents=True, exist_ok=True)
-    start = os.getpid() % MAX_DOMAIN_ID
+    # each module starts its search one domain further: a module's participants can
+    # outlive it in discovery (a SIGKILLed child's until its lease ends), and in the
+    # same domain the next module's guard saw them as foreign publishers
+    start = (os.getpid() + next(_MODULES)) % MAX_DOMAIN_ID
     for i in range(MAX_DOMAIN_ID):
         domain = 1 + (start + i) % MAX_DOMAIN_ID
         fh = open(LOCK_DIR / f"{domain}.lock", "w")  # held (locked) until the module ends
