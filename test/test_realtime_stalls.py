@@ -8,7 +8,7 @@ kicked back (|z~| 0.10-0.14 instead of 1e-3); and after a stall of every process
 supervisor's end-of-run grace had already passed when it woke, so it ended the run
 before the robots had caught up (a bag that ended at 7.0 s of 8 s).
 
-The whole fleet runs in this process on one executor (``inprocess.build_all``), so
+The whole fleet runs in this process on one executor (``inprocess.run_inprocess``), so
 a callback that sleeps stalls every node at once, as a stalled machine does.
 """
 
@@ -27,27 +27,15 @@ SCENARIO = ROOT / "config" / "paper_scenario.yaml"
 RATE = 200.0
 
 
-def _run_realtime(duration: float, setup=None, timeout: float = 60.0):
-    """A real-time run of the paper fleet at :data:`RATE` in this process; ``setup(nodes,
-    executor)`` runs before the spin. Returns the scenario, the nodes and whether the
-    supervisor announced ``finished``."""
-    from rclpy.task import Future
+def _run_realtime(duration: float, extra_nodes=()):
+    """A real-time run of the paper fleet at :data:`RATE` in this process
+    (``run_inprocess``); the scenario, the nodes and whether it finished."""
+    from formation_control.nodes.inprocess import run_inprocess
 
-    from formation_control.nodes.common import make_executor
-    from formation_control.nodes.inprocess import build_all
-
-    sc, nodes = build_all(str(SCENARIO), duration=duration, rate=RATE, mode="realtime")
-    done = Future()
-    nodes["supervisor"].on_finished = lambda: done.done() or done.set_result(True)
-    ex = make_executor()
-    for n in nodes.values():
-        ex.add_node(n)
-    if setup is not None:
-        setup(nodes, ex)
-    ex.spin_until_future_complete(done, timeout_sec=timeout)
-    for n in nodes.values():
-        ex.remove_node(n)
-    return sc, nodes, done.done()
+    sc, nodes, _wall, ok = run_inprocess(
+        str(SCENARIO), duration, RATE, timeout=60.0, extra_nodes=extra_nodes, mode="realtime"
+    )
+    return sc, nodes, ok
 
 
 def _formation_error(sc, nodes) -> float:
@@ -65,6 +53,7 @@ def test_a_plant_does_not_step_before_its_controller_runs(rclpy_module, monkeypa
     callback late): its plant waits for it, then the pair catches up from step 0
     together and the fleet converges as it does otherwise."""
     from formation_control.nodes.controller import ControllerNode
+    from formation_control.nodes.inprocess import destroy
     from formation_control.nodes.plant import PlantNode
 
     held = 0.3
@@ -100,26 +89,29 @@ def test_a_plant_does_not_step_before_its_controller_runs(rclpy_module, monkeypa
         e = _formation_error(sc, nodes)
         assert e < 1e-2, e
     finally:
-        for n in nodes.values():
-            n.destroy_node()
+        destroy(nodes)
 
 
 def test_a_run_whose_processes_all_stalled_still_reaches_its_last_step(rclpy_module):
     """Every node stalls for 2.5 s, 0.5 s into a 1.5 s run: when they wake the duration
     has long passed, and the robots catch up their steps before the run ends."""
+    import rclpy
+    from rosgraph_msgs.msg import Clock
+
+    from formation_control.contract.topics import QOS_CLOCK, TOPIC_CLOCK
+    from formation_control.nodes.common import qos_profile
+    from formation_control.nodes.inprocess import destroy
+
     stalled: list[float] = []
+    staller = rclpy.create_node("staller")
 
-    def setup(nodes, ex):
-        sup = nodes["supervisor"]
+    def stall(msg: Clock) -> None:  # one callback that sleeps: every node of the run waits
+        if not stalled and msg.clock.sec + msg.clock.nanosec * 1e-9 >= 0.5:
+            stalled.append(time.monotonic())
+            time.sleep(2.5)
 
-        def stall():
-            if not stalled and sup.started:
-                stalled.append(time.monotonic())
-                time.sleep(2.5)
-
-        sup.create_timer(0.5, stall)
-
-    sc, nodes, ok = _run_realtime(duration=1.5, setup=setup)
+    staller.create_subscription(Clock, TOPIC_CLOCK, stall, qos_profile(QOS_CLOCK))
+    sc, nodes, ok = _run_realtime(duration=1.5, extra_nodes=[staller])
     try:
         assert ok and stalled, "the run did not finish, or nothing stalled"
         n = int(1.5 * RATE)
@@ -129,5 +121,5 @@ def test_a_run_whose_processes_all_stalled_still_reaches_its_last_step(rclpy_mod
         # and the supervisor heard every robot's final step (the run ended on it)
         assert min(nodes["supervisor"].progress.values()) >= n
     finally:
-        for n_ in nodes.values():
-            n_.destroy_node()
+        destroy(nodes)
+        staller.destroy_node()

@@ -1,11 +1,11 @@
-"""Run a whole lockstep formation in this process with one executor (tests, bench).
+"""Run a whole formation in this process with one executor (tests, bench).
 
-``run_inprocess(scenario_path, duration=...)`` builds every robot's plant and
-controller, the exosystem and the supervisor, spins them with one
-EventsExecutor until the supervisor announces ``finished`` (or ``timeout``
-wall seconds pass) and returns ``(nodes, wall_seconds)`` (``edge_sensing``: every
-node's parameter); the nodes are
-destroyed by :func:`destroy`.  rclpy must be initialized by the caller.
+``run_inprocess(scenario_path, duration=..., mode=...)`` (``lockstep`` or
+``realtime``, ``edge_sensing``: every node's parameter) builds every robot's plant
+and controller, the exosystem and the supervisor, spins them (and ``extra_nodes``)
+with one EventsExecutor until the supervisor announces ``finished`` (or ``timeout``
+wall seconds pass) and returns ``(scenario, nodes, wall_seconds, finished)``; the
+nodes are destroyed by :func:`destroy`.  rclpy must be initialized by the caller.
 """
 
 from __future__ import annotations
@@ -67,8 +67,9 @@ def run_inprocess(
     extra_nodes=(),
     executor=None,
     edge_sensing: str = "positive_end",
+    mode: str = "lockstep",
 ):
-    sc, nodes = build_all(scenario_path, duration, rate, edge_sensing=edge_sensing)
+    sc, nodes = build_all(scenario_path, duration, rate, mode=mode, edge_sensing=edge_sensing)
     done = Future()
     sup = nodes["supervisor"]
     sup.on_finished = lambda: done.done() or done.set_result(True)
