@@ -15,12 +15,15 @@ share of a recorded run.
 ``--robots-per-process K`` passes ``formation_demo --robots-per-process K`` (K
 robots' node pairs in one process each, the same topics and bag).
 
+``--exec`` passes ``formation_demo --exec`` (each child an exec of its executable, as
+``ros2 run`` starts it, instead of a fork of the demo with the node modules loaded).
+
 ``--profile robot_1`` also runs that child under cProfile
 (``FORMATION_DEMO_PROFILE``, see ``tools/demo.py``) and prints its top functions.
 
     source scripts/env.sh
     ROS_DOMAIN_ID=140 python bench/bench_ros_multiprocess.py [--duration 40] [--per-process]
-        [--profile robot_1] [--robots-per-process K]
+        [--profile robot_1] [--robots-per-process K] [--exec]
 
 Each variant gets its own ``ROS_DOMAIN_ID`` (100..149) unless one is set, and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.
@@ -29,6 +32,7 @@ Each variant gets its own ``ROS_DOMAIN_ID`` (100..149) unless one is set, and
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import pstats
 import re
@@ -80,10 +84,12 @@ def run_variant(
         cmd += ["--rate", str(args.rate)]
     if args.robots_per_process != 1:
         cmd += ["--robots-per-process", str(args.robots_per_process)]
+    if args.exec:
+        cmd += ["--exec"]
     cmd += extra
     t0 = time.monotonic()
     if args.per_process:
-        proc, per_child = _run_polled(cmd, env, args.timeout)
+        proc, per_child = _run_polled(cmd, env, args.timeout, out / "pids.json")
     else:
         proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=args.timeout)
         per_child = {}
@@ -163,7 +169,17 @@ def _child_name(pid: int) -> str:
     return exe.replace("formation_", "") if exe else Path(argv[0]).name if argv else "?"
 
 
-def _run_polled(cmd: list[str], env: dict, timeout: float):
+def _demo_names(pids_file: Path) -> dict[int, str]:
+    """The demo's names of its children, by pid (its ``pids.json``, once written): a
+    child forked from the demo has the demo's command line."""
+    try:
+        table = json.loads(pids_file.read_text())
+    except (OSError, ValueError):
+        return {}
+    return {int(pid): name for name, pid in table.items() if name not in ("demo", "pgid")}
+
+
+def _run_polled(cmd: list[str], env: dict, timeout: float, pids_file: Path):
     """Run ``cmd`` like ``subprocess.run`` while polling its descendants' CPU time; the
     last figure seen of each (a child's CPU up to its last poll before it exits)."""
     import threading
@@ -179,9 +195,10 @@ def _run_polled(cmd: list[str], env: dict, timeout: float):
             for pid, (ppid, _) in sorted(table.items()):
                 if ppid in family:
                     family.add(pid)
+            names = _demo_names(pids_file)
             for pid in family - {proc.pid}:
                 if pid in table:
-                    name = _child_name(pid)  # "?" once it exited: keep the name it had
+                    name = names.get(pid) or _child_name(pid)  # "?" once it exited: keep it
                     if name == "?" and pid in seen:
                         name = seen[pid][0]
                     seen[pid] = (name, table[pid][1])
@@ -222,6 +239,9 @@ def main(argv=None) -> int:
     )
     ap.add_argument(
         "--robots-per-process", type=int, default=1, metavar="K", help="robots per process"
+    )
+    ap.add_argument(
+        "--exec", action="store_true", help="formation_demo --exec (children exec'd, not forked)"
     )
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--timeout", type=float, default=3600.0)

@@ -184,6 +184,8 @@ def test_lockstep_matches_sampled_simulation(lockstep_run, tmp_path):
     for name in ("bag", "timeseries.csv", "metrics.json", "figure2.png", "paths.png"):
         assert (out / name).exists(), f"{name} missing\n{_fail_msg(proc, out)}"
     assert "Traceback" not in proc.stderr
+    how = re.findall(r"\[demo\] started \S+ pid \d+ \((\w+)\)", proc.stdout)
+    assert set(how) == {"fork"} and len(how) == 8, proc.stdout  # the default
     sc, ref = _reference(SHORT, tmp_path / "ref")
     assert_csv_close(out / "timeseries.csv", tmp_path / "ref" / "timeseries.csv")
 
@@ -301,6 +303,19 @@ def test_several_robots_per_process_change_nothing_in_the_run(ros_env, tmp_path)
     started = _pids_from_output(proc.stdout)
     robots = sorted(n for n in started if n.startswith("robot_"))
     assert robots == ["robot_1+robot_2+robot_3", "robot_4"], started
+    _assert_bag_counts(out)
+    _reference(SHORT, tmp_path / "ref")
+    assert_csv_close(out / "timeseries.csv", tmp_path / "ref" / "timeseries.csv")
+
+
+def test_exec_children_change_nothing_in_the_run(ros_env, tmp_path):
+    """--exec: every child an exec of its executable (default: forks of the demo), the
+    same bag counts and the same run as the reference."""
+    out = tmp_path / "run"
+    proc = run_demo("--duration", SHORT, "--exec", "--out", out)
+    assert proc.returncode == 0, _fail_msg(proc, out)
+    how = re.findall(r"\[demo\] started \S+ pid \d+ \((\w+)\)", proc.stdout)
+    assert set(how) == {"exec"} and len(how) == len(_pids_from_output(proc.stdout)) == 8
     _assert_bag_counts(out)
     _reference(SHORT, tmp_path / "ref")
     assert_csv_close(out / "timeseries.csv", tmp_path / "ref" / "timeseries.csv")

@@ -16,6 +16,7 @@ code generator is not imported (:func:`skip_code_generator`).
 from __future__ import annotations
 
 import importlib
+import signal
 import sys
 from typing import NoReturn
 
@@ -34,31 +35,38 @@ def skip_code_generator() -> None:
     sys.modules.setdefault("rosidl_generator_py.generate_py_impl", None)
 
 
-def _run(module: str) -> NoReturn:
+def start(module: str, unblock: set[signal.Signals] | None = None) -> NoReturn:
+    """Run node module ``module``'s ``main`` and end the process with its status.
+
+    ``unblock``: the signal mask to restore once the early stop handlers are in (a
+    process forked with the stop signals blocked, :mod:`formation_control.tools.forked`).
+    """
     install_early()
+    if unblock is not None:
+        signal.pthread_sigmask(signal.SIG_SETMASK, unblock)
     skip_code_generator()
     exit_now(importlib.import_module(f"formation_control.nodes.{module}").main())
 
 
 def robot() -> NoReturn:
-    _run("robot")
+    start("robot")
 
 
 def exosystem() -> NoReturn:
-    _run("exosystem")
+    start("exosystem")
 
 
 def supervisor() -> NoReturn:
-    _run("supervisor")
+    start("supervisor")
 
 
 def recorder() -> NoReturn:
-    _run("recorder")
+    start("recorder")
 
 
 def visualizer() -> NoReturn:
-    _run("visualizer")
+    start("visualizer")
 
 
 if __name__ == "__main__":
-    sys.exit(_run(sys.argv.pop(1)))
+    sys.exit(start(sys.argv.pop(1)))

@@ -3,7 +3,7 @@
     formation_demo [--scenario FILE] [--mode lockstep|realtime] [--rate HZ]
                    [--out DIR] [--duration S] [--no-record]
                    [--only NAMES] [--discovery localhost|subnet]
-                   [--robots-per-process K]
+                   [--robots-per-process K] [--exec]
 
 One process per robot (``formation_robot``; ``--robots-per-process K``: K
 robots per process), the exosystem, the supervisor
@@ -14,6 +14,8 @@ only the demo, which forwards SIGINT to every child, waits up to
 :data:`~.process_group.GRACE` s (the recorder, closing its bag,
 :data:`~.process_group.RECORDER_GRACE` s) and SIGKILLs stragglers
 (:mod:`.process_group`).
+The node processes are forks of the demo, which imports their modules once before
+(:mod:`.forked`); ``--exec`` execs each installed executable instead.
 Each child's stdout/stderr go to
 ``DIR/logs/<name>.{out,err}``; the children's pids are printed (``[demo]
 started <name> pid <pid>``) and written to ``DIR/pids.json``.
@@ -62,6 +64,7 @@ from formation_control.contract.processes import (
 )
 
 from .demo_args import DemoError, default_scenario, parse_args, validate
+from .forked import ForkedProcess, node_module, preload
 from .process_group import GRACE, RECORDER_GRACE, Child, ProcessGroup, executable
 from .progress import Listener, RunProgress, value_at
 
@@ -157,7 +160,7 @@ def run(args, scenario) -> int:
     env.setdefault("PYTHONUNBUFFERED", "1")
     env.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")  # child logs reach the files at once
     args.out.mkdir(parents=True, exist_ok=True)
-    group = ProcessGroup(args.out / "logs", batch=args.mode == "lockstep")
+    group = ProcessGroup(args.out / "logs", batch=args.mode == "lockstep", fork=not args.exec)
     sigs = _Signals(on_stop=lambda: group.interrupt())
     sigs.install()
     listener = None
@@ -176,6 +179,10 @@ def run(args, scenario) -> int:
         env.update(extra)
         os.environ.update(extra)  # our listener too
         profiled = {n for n in os.environ.get("FORMATION_DEMO_PROFILE", "").split(",") if n}
+        if group.fork:  # before our listener's ROS context: a fork copies one thread
+            preload(
+                sorted({node_module(c.cmd) for c in children if c.name not in profiled} - {None})
+            )
         for child in children:
             if sigs.received:
                 break
@@ -189,7 +196,8 @@ def run(args, scenario) -> int:
                 group.start(child, env)
             except OSError as exc:  # the started ones are stopped below
                 raise DemoError(f"cannot start {child.name} ({child.cmd[0]}): {exc}") from None
-            _say(f"[demo] started {child.name} pid {child.pid}")
+            how = "fork" if isinstance(child.proc, ForkedProcess) else "exec"
+            _say(f"[demo] started {child.name} pid {child.pid} ({how})")
         (args.out / "pids.json").write_text(
             json.dumps(
                 {"demo": os.getpid(), "pgid": group.pgid, **{c.name: c.pid for c in group.children}}

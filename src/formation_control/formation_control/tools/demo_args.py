@@ -112,6 +112,13 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="DDS discovery: this machine only, or the local network (other hosts); "
         "default: ROS_AUTOMATIC_DISCOVERY_RANGE, else localhost",
     )
+    p.add_argument(
+        "--exec",
+        action="store_true",
+        help="start each node process with an exec of its installed executable, as "
+        "ros2 run does (default: as a fork of the demo, which loads the node modules "
+        "once for all of them: a shorter start-up)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress output")
     args = p.parse_args(argv)
     if args.mode not in ("lockstep", "realtime"):

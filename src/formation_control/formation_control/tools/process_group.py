@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .fastdds_shm import clean_zombie_shm
+from .forked import ForkedProcess, fork_node, node_module
 
 __all__ = ["GRACE", "RECORDER_GRACE", "Child", "ProcessGroup", "executable"]
 
@@ -96,7 +97,7 @@ class Child:
     required: bool = False  # the run is over when every required child has exited
     nice: int = 0  # niceness increment the child starts with
     grace: float | None = None  # s from SIGINT to SIGKILL; None = the group's
-    proc: subprocess.Popen | None = None
+    proc: subprocess.Popen | ForkedProcess | None = None
     out_path: Path | None = None
     err_path: Path | None = None
     returncode: int | None = None
@@ -163,8 +164,11 @@ def _child_setup(batch: bool, nice: int) -> None:
 class ProcessGroup:
     """The children, all in one process group (the first child's pid)."""
 
-    def __init__(self, log_dir: Path, batch: bool = False):
+    def __init__(self, log_dir: Path, batch: bool = False, fork: bool = False):
         self.log_dir = log_dir
+        #: start our node executables as forks of this process (:mod:`.forked`; the
+        #: caller has preloaded their modules), anything else with an exec
+        self.fork = fork
         self.children: list[Child] = []
         self.pgid: int | None = None
         self.batch = batch  # start the children as SCHED_BATCH tasks (lockstep)
@@ -181,16 +185,28 @@ class ProcessGroup:
             # what killed participants of earlier runs left (a port a dead creator left
             # half made would hang every child that opens it in its first node)
             clean_zombie_shm()
-        child.proc = subprocess.Popen(
-            child.cmd,
-            stdin=subprocess.DEVNULL,
-            stdout=out,
-            stderr=err,
-            env=env,
-            process_group=0 if self.pgid is None else self.pgid,
-            preexec_fn=functools.partial(_child_setup, self.batch, child.nice),
-            close_fds=True,
-        )
+        setup = functools.partial(_child_setup, self.batch, child.nice)
+        if self.fork and node_module(child.cmd) is not None:
+            child.proc = fork_node(
+                child.cmd,
+                env,
+                out.fileno(),
+                err.fileno(),
+                0 if self.pgid is None else self.pgid,
+                setup,
+                [f.fileno() for c in self.children for f in c.files if not f.closed],
+            )
+        else:
+            child.proc = subprocess.Popen(
+                child.cmd,
+                stdin=subprocess.DEVNULL,
+                stdout=out,
+                stderr=err,
+                env=env,
+                process_group=0 if self.pgid is None else self.pgid,
+                preexec_fn=setup,
+                close_fds=True,
+            )
         if self.pgid is None:
             self.pgid = child.proc.pid
         self.children.append(child)

@@ -1,0 +1,196 @@
+"""The demo's node processes as forks of the demo, with the node modules loaded once.
+
+Every node process of a run imports rclpy, numpy and its node module before it
+makes its first node: about 0.3 s of CPU each, with every process of the run
+starting at once on the same cores.  :func:`preload` imports those modules into
+the demo once, before its own ROS context exists (no DDS thread yet), and
+:func:`fork_node` starts a node process as a fork of it that runs the
+executable's entry point (:mod:`formation_control.nodes.entry`) as the installed
+executable would: its own process, its own ROS context and DDS participant, the
+same arguments, environment, process group, log files, scheduling and niceness.
+
+What differs from an ``exec`` of the executable: ``/proc/PID/cmdline`` is the
+demo's (``comm``, what ``ps -o comm`` and ``top`` show, is the executable's
+name), and the process holds the demo's modules.  ``ros2 run`` and ``ros2
+launch`` exec the executables as always; ``formation_demo --exec`` does too.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import gc
+import importlib
+import io
+import os
+import signal
+import subprocess
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+
+from formation_control.contract.signals import STOP_SIGNALS
+
+__all__ = ["NODE_MODULES", "ForkedProcess", "fork_node", "node_module", "preload"]
+
+#: the node module of each executable (:mod:`formation_control.nodes.entry`)
+NODE_MODULES = {
+    "formation_robot": "robot",
+    "formation_exosystem": "exosystem",
+    "formation_supervisor": "supervisor",
+    "formation_recorder": "recorder",
+    "formation_visualizer": "visualizer",
+}
+_PR_SET_NAME = 15
+
+
+def node_module(cmd: list[str]) -> str | None:
+    """The node module ``cmd`` runs, if it is an installed executable of ours
+    (``<prefix>/lib/formation_control/formation_<node> ...``), else ``None``."""
+    if not cmd:
+        return None
+    exe = Path(cmd[0])
+    if exe.parent.name != "formation_control" or exe.parent.parent.name != "lib":
+        return None
+    return NODE_MODULES.get(exe.name)
+
+
+def preload(modules: list[str] | None = None) -> None:
+    """Import the node modules (all, or these) into this process; call it before
+    ``rclpy.init``: a fork copies only the thread that makes it."""
+    from formation_control.nodes.entry import skip_code_generator
+
+    skip_code_generator()
+    for module in sorted(set(NODE_MODULES.values())) if modules is None else modules:
+        importlib.import_module(f"formation_control.nodes.{module}")
+        if module == "recorder":  # the bag writer's type store, made when the bag opens
+            importlib.import_module("rosbags.typesys.stores.ros2_jazzy")
+    # what is alive now is the forks' too: out of the cyclic GC's reach, so that a
+    # child's collections (``nodes.common.settle_heap``) neither walk it nor copy
+    # the pages it shares with this process
+    gc.collect()
+    gc.freeze()
+
+
+class ForkedProcess:
+    """The part of :class:`subprocess.Popen` the demo's process group uses, for a fork."""
+
+    def __init__(self, pid: int, args: list[str]):
+        self.pid = pid
+        self.args = args
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            try:
+                pid, status = os.waitpid(self.pid, os.WNOHANG)
+            except ChildProcessError:  # reaped elsewhere: its status is lost
+                self.returncode = -signal.SIGKILL
+                return self.returncode
+            if pid == self.pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(self.args, timeout)
+            time.sleep(0.01)
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            os.kill(self.pid, sig)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+def _set_comm(name: str) -> None:
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(_PR_SET_NAME, ctypes.c_char_p(name.encode()[:15]), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+def fork_node(
+    cmd: list[str],
+    env: dict[str, str],
+    stdout: int,
+    stderr: int,
+    process_group: int,
+    setup: Callable[[], None],
+    close_fds: list[int],
+) -> ForkedProcess:
+    """Start ``cmd`` (an executable :func:`node_module` knows) as a fork of this process.
+
+    The child joins ``process_group`` (0: a group of its own), takes ``stdout`` and
+    ``stderr`` (file descriptors) as its own, closes ``close_fds``, takes ``env`` as
+    its environment and ``cmd`` as its ``sys.argv``, runs ``setup`` (what a
+    ``preexec_fn`` would) and then the executable's entry point, which ends the
+    process itself.  Stop signals are blocked from before the fork until the entry
+    point has installed its own handlers, so a signal sent meanwhile is handled as
+    a fresh process would (``contract.signals.install_early``).
+    """
+    module = node_module(cmd)
+    if module is None:
+        raise ValueError(f"not a node executable: {cmd[:1]}")
+    from formation_control.nodes import entry
+
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        pid = os.fork()
+        if pid == 0:  # the child: never returns
+            status = 1
+            try:
+                for sig in STOP_SIGNALS:  # the demo's handlers are not the node's
+                    signal.signal(sig, signal.SIG_DFL)
+                os.setpgid(0, process_group)
+                null = os.open(os.devnull, os.O_RDONLY)
+                os.dup2(null, 0)
+                os.dup2(stdout, 1)
+                os.dup2(stderr, 2)
+                for fd in {null, stdout, stderr, *close_fds} - {0, 1, 2}:
+                    try:
+                        os.close(fd)
+                    except OSError:
+                        pass
+                sys.stdin = io.TextIOWrapper(io.FileIO(0, "r", closefd=False))
+                sys.stdout = io.TextIOWrapper(io.FileIO(1, "w", closefd=False), write_through=True)
+                sys.stderr = io.TextIOWrapper(
+                    io.FileIO(2, "w", closefd=False), write_through=True, errors="backslashreplace"
+                )
+                os.environ.clear()
+                os.environ.update(env)
+                sys.argv = list(cmd)
+                _set_comm(Path(cmd[0]).name)
+                setup()
+                entry.start(module, unblock=blocked)  # ends the process
+            except SystemExit as exc:
+                code = exc.code
+                if isinstance(code, int):
+                    status = code
+                elif code is not None:
+                    print(code, file=sys.stderr)
+                else:
+                    status = 0
+            except BaseException:  # a child never returns into the demo
+                traceback.print_exc()
+            finally:
+                try:
+                    sys.stdout.flush()
+                    sys.stderr.flush()
+                finally:
+                    os._exit(status)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+    try:
+        os.setpgid(pid, process_group or pid)
+    except OSError:  # the child did it already, or has ended
+        pass
+    return ForkedProcess(pid, list(cmd))
