@@ -1,5 +1,7 @@
-"""``tools/forked.py``: a node process forked from the demo (no DDS: the entry point is a
-stand-in, patched in before the fork, which the child inherits)."""
+"""``tools/forked.py``: a node process forked from the demo.
+
+The forked entry point is a stand-in, patched in before the fork (the child inherits
+it), so that only the last test makes a DDS participant."""
 
 from __future__ import annotations
 
@@ -158,3 +160,22 @@ def test_preload_imports_the_node_modules_and_freezes_the_heap():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert forked.NODE_MODULES["formation_robot"] == "robot"
+
+
+def test_no_fork_from_a_process_with_threads_or_a_ros_context(ros_env):
+    code = (
+        "import threading, time\n"
+        "from formation_control.tools.forked import can_fork\n"
+        "assert can_fork()\n"
+        "t = threading.Thread(target=time.sleep, args=(1,)); t.start()\n"
+        "assert not can_fork()\n"
+        "t.join()\n"
+        "import rclpy\n"
+        "assert can_fork()\n"
+        "rclpy.init()\n"
+        "assert not can_fork()\n"
+        "rclpy.shutdown()\n"
+        "assert can_fork()\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr

@@ -64,7 +64,7 @@ from formation_control.contract.processes import (
 )
 
 from .demo_args import DemoError, default_scenario, parse_args, validate
-from .forked import ForkedProcess, node_module, preload
+from .forked import ForkedProcess, can_fork, node_module, preload
 from .process_group import GRACE, RECORDER_GRACE, Child, ProcessGroup, executable
 from .progress import Listener, RunProgress, value_at
 
@@ -160,7 +160,9 @@ def run(args, scenario) -> int:
     env.setdefault("PYTHONUNBUFFERED", "1")
     env.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")  # child logs reach the files at once
     args.out.mkdir(parents=True, exist_ok=True)
-    group = ProcessGroup(args.out / "logs", batch=args.mode == "lockstep", fork=not args.exec)
+    group = ProcessGroup(
+        args.out / "logs", batch=args.mode == "lockstep", fork=not args.exec and can_fork()
+    )
     sigs = _Signals(on_stop=lambda: group.interrupt())
     sigs.install()
     listener = None

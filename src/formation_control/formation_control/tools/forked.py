@@ -32,7 +32,7 @@ from pathlib import Path
 
 from formation_control.contract.signals import STOP_SIGNALS
 
-__all__ = ["NODE_MODULES", "ForkedProcess", "fork_node", "node_module", "preload"]
+__all__ = ["NODE_MODULES", "ForkedProcess", "can_fork", "fork_node", "node_module", "preload"]
 
 #: the node module of each executable (:mod:`formation_control.nodes.entry`)
 NODE_MODULES = {
@@ -54,6 +54,22 @@ def node_module(cmd: list[str]) -> str | None:
     if exe.parent.name != "formation_control" or exe.parent.parent.name != "lib":
         return None
     return NODE_MODULES.get(exe.name)
+
+
+def can_fork() -> bool:
+    """Whether a fork of this process can run a node: one thread (a fork copies only
+    the caller's, with whatever locks the others held) and no ROS context yet."""
+    import threading
+
+    if threading.active_count() != 1:
+        return False
+    rclpy = sys.modules.get("rclpy")
+    if rclpy is not None:
+        from rclpy.utilities import get_default_context
+
+        if get_default_context().ok():
+            return False
+    return True
 
 
 def preload(modules: list[str] | None = None) -> None:
