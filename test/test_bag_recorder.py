@@ -6,6 +6,7 @@ import json
 import math
 import os
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -182,6 +183,76 @@ def test_bag_recorder_roundtrip_bitwise(ts, tmp_path, storage):
     assert run["schedule"][0][1] == '{"duration": 1.0}'
     assert run["counts"]["/robot_1/odom"] == 60 and run["counts"]["/robot_2/estimates"] == 12
     assert run["counts"]["/clock"] == 0
+
+
+def test_the_mcap_scan_yields_the_messages_in_rosbags_order(ts, tmp_path):
+    """read_run's own MCAP scan: the messages rosbags' reader yields, in its order
+    (log time; equal times in file order), here across many small chunks whose times
+    go back (robot after robot) and repeat (the same stamp on several topics)."""
+    from rosbags.rosbag2 import Reader
+
+    from formation_control.bag.reader import _mcap_in_log_time_order
+    from formation_control.bag.writer import BagRecorder
+
+    bag = tmp_path / "run"
+    rec = BagRecorder(bag, chunk_bytes=2048)
+    for topic in ("/robot_1/odom", "/robot_2/odom", "/robot_1/control"):
+        rec.add_topic(topic, *contract_topic(topic))
+    for name in ("robot_1", "robot_2"):
+        for i in range(40):
+            t = 1.0 + 0.01 * (i // 2)  # each stamp twice in a row
+            rec.write(f"/{name}/odom", int(t * 1e9), _odom(ts, t, i, -i, 0.1, 0.0, 0.0))
+            if name == "robot_1":
+                rec.write("/robot_1/control", int(t * 1e9), _wrench(ts, t, i, 0.0))
+    rec.close()
+    got = [(topic, t, bytes(raw)) for topic, t, raw in _mcap_in_log_time_order(bag)]
+    with Reader(bag) as reader:
+        want = [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()]
+    assert len(want) == 120 and got == want
+    assert _mcap_in_log_time_order(tmp_path) is None  # no .mcap file there
+
+
+@pytest.mark.parametrize("little", [True, False], ids=["little-endian", "big-endian"])
+def test_cdr_field_readers_match_the_typestore(ts, little):
+    from formation_control.bag.cdr import cdr_odometry, cdr_wrench
+
+    rng = np.random.default_rng(3)
+    for frame, child in (("world", "robot_1/base_link"), ("", "x"), ("odom_frame_abc", "")):
+        T = ts.types
+        vec, v = T["geometry_msgs/msg/Vector3"], rng.normal(size=13)
+        msg = T[ODOM](
+            header=T["std_msgs/msg/Header"](
+                stamp=T["builtin_interfaces/msg/Time"](sec=12, nanosec=345), frame_id=frame
+            ),
+            child_frame_id=child,
+            pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                pose=T["geometry_msgs/msg/Pose"](
+                    position=T["geometry_msgs/msg/Point"](x=v[0], y=v[1], z=v[2]),
+                    orientation=T["geometry_msgs/msg/Quaternion"](x=v[3], y=v[4], z=v[5], w=v[6]),
+                ),
+                covariance=rng.normal(size=36),
+            ),
+            twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                twist=T["geometry_msgs/msg/Twist"](
+                    linear=vec(x=v[7], y=v[8], z=v[9]), angular=vec(x=v[10], y=v[11], z=v[12])
+                ),
+                covariance=rng.normal(size=36),
+            ),
+        )
+        raw = bytes(ts.serialize_cdr(msg, ODOM, little_endian=little))
+        assert cdr_odometry(raw) == (12, 345, *v)
+        with pytest.raises((ValueError, struct.error)):
+            cdr_odometry(raw[:-8])
+        w = T[WRENCH](
+            header=msg.header,
+            wrench=T["geometry_msgs/msg/Wrench"](
+                force=vec(x=v[0], y=v[1], z=v[2]), torque=vec(x=v[3], y=v[4], z=v[5])
+            ),
+        )
+        raw = bytes(ts.serialize_cdr(w, WRENCH, little_endian=little))
+        assert cdr_wrench(raw) == (12, 345, *v[:6])
+        with pytest.raises((ValueError, struct.error)):
+            cdr_wrench(raw[:-8])
 
 
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])

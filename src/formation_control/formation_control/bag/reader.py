@@ -28,6 +28,13 @@ says so) the per-step topics keep only the logged steps (``k % log_every ==
 needs no more, and most messages are never deserialized.  ``counts``
 still counts every message.
 
+Only the topics above are read.  A single-file MCAP bag with uncompressed chunks
+(what the recorder writes) is walked by :func:`_mcap_in_log_time_order`, which
+yields what rosbags' reader would, in its order; other bags go through rosbags'
+reader.  Odometry and WrenchStamped fields come straight from the CDR bytes
+(:func:`~.cdr.cdr_odometry`, :func:`~.cdr.cdr_wrench`); the other types are
+deserialized with the rosbags Jazzy typestore.
+
 Errors (missing path, corrupt/truncated bag, missing required topic) raise
 :class:`BagError` with a one-line message.
 """
@@ -37,7 +44,9 @@ from __future__ import annotations
 import json
 import math
 import re
+import struct
 from collections.abc import Iterable, Sequence
+from operator import itemgetter
 from pathlib import Path
 
 import numpy as np
@@ -50,11 +59,12 @@ from formation_control.contract.topics import (
     TOPIC_PHASE,
     TOPIC_SCHEDULE,
     WRENCH,
+    robot_topics,
     topic_edge,
     topic_odom,
 )
 
-from .cdr import cdr_step
+from .cdr import cdr_odometry, cdr_step, cdr_wrench
 from .recovery import bag_problem
 from .topics import required_topics
 
@@ -104,8 +114,9 @@ def _yaw(x: float, y: float, z: float, w: float) -> float:
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
-def _stamp(header) -> float:
-    return stamp_seconds(header.stamp.sec, header.stamp.nanosec)
+def _stamps(rows: list[tuple]) -> np.ndarray:
+    """Header stamps [s] of decoded rows that begin ``(sec, nanosec, ...)``."""
+    return np.array([stamp_seconds(m[0], m[1]) for m in rows], dtype=np.float64)
 
 
 def _open_reader(path: Path):
@@ -124,6 +135,74 @@ def _open_reader(path: Path):
 def _one_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[0] if text else type(exc).__name__
+
+
+_U16 = struct.Struct("<H")
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_RECORD = struct.Struct("<BQ")  # opcode, body length
+_MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CHUNK = struct.Struct("<QQQI")  # message start and end time, uncompressed size, CRC
+_OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_DATA_END, _OP_FOOTER = 0x04, 0x05, 0x06, 0x0F, 0x02
+
+
+def _channel(data: memoryview, body: int, topics: dict[int, str]) -> None:
+    """Note an MCAP Channel record's id and topic (``uint16 id, uint16 schema id,
+    string topic, ...``)."""
+    (n,) = _U32.unpack_from(data, body + 4)
+    topics[_U16.unpack_from(data, body)[0]] = bytes(data[body + 8 : body + 8 + n]).decode()
+
+
+def _mcap_in_log_time_order(path: Path) -> list[tuple[str, int, memoryview]] | None:
+    """Every message of the bag's one MCAP file as ``(topic, log time, CDR bytes)``, in
+    the order rosbags' reader yields them: by log time, equal times in file order (its
+    chunks in file order, each one's messages stably sorted).  ``None`` where this
+    reader does not apply (a split bag, compressed chunks, messages outside chunks:
+    the caller uses rosbags' reader); ``ValueError`` or ``struct.error`` where a
+    record does not fit.
+    """
+    import mmap
+
+    files = sorted(path.glob("*.mcap")) if path.is_dir() else [path]
+    if len(files) != 1 or files[0].suffix != ".mcap":
+        return None
+    with open(files[0], "rb") as fh:
+        data = memoryview(mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ))
+    topics: dict[int, str] = {}
+    out: list[tuple[str, int, memoryview]] = []
+    last, ordered = -1, True
+    pos, end = 8, len(data)  # after the magic
+    while pos + 9 <= end:
+        op, length = _RECORD.unpack_from(data, pos)
+        body, pos = pos + 9, pos + 9 + length
+        if pos > end:
+            raise ValueError("a record runs past the end of the file")
+        if op == _OP_CHANNEL:
+            _channel(data, body, topics)
+        elif op == _OP_MESSAGE:
+            return None  # outside a chunk
+        elif op == _OP_CHUNK:
+            _start, _end, size, _crc = _CHUNK.unpack_from(data, body)
+            if _U32.unpack_from(data, body + 28)[0]:  # the compression's name
+                return None
+            rec = body + 32 + 8  # after the empty name, the records' length
+            rec_end = rec + size
+            while rec < rec_end:
+                op, length = _RECORD.unpack_from(data, rec)
+                rec, nxt = rec + 9, rec + 9 + length
+                if op == _OP_MESSAGE:
+                    channel, _seq, log_ns, _pub = _MESSAGE.unpack_from(data, rec)
+                    ordered = ordered and log_ns >= last
+                    last = log_ns
+                    out.append((topics[channel], log_ns, data[rec + 22 : nxt]))
+                elif op == _OP_CHANNEL:
+                    _channel(data, rec, topics)
+                rec = nxt
+        elif op in (_OP_DATA_END, _OP_FOOTER):
+            break
+    if not ordered:  # e.g. what a recorder writes late with an early log time
+        out.sort(key=itemgetter(1))  # stable: equal times keep the file order
+    return out
 
 
 def _lockstep_log_grid(reader, topics: dict, deser) -> tuple[float, int] | None:
@@ -198,13 +277,27 @@ def read_run(
             if _EDGE_TOPIC.match(t)
             or ((m := _ROBOT_TOPIC.match(t)) is not None and m.group("kind") != "estimates")
         }
+        # the per-step types' fields straight from the CDR bytes; the rest deserialized
+        fast = {ODOM: cdr_odometry, WRENCH: cdr_wrench}
+        read = {TOPIC_PHASE, TOPIC_SCHEDULE} | {topic_edge(l) for l in range(m_edges)}
+        for name in robots:
+            read |= set(robot_topics(name))
         try:
-            for conn, timestamp, raw in reader.messages():
-                if grid is not None and conn.topic in stepped:
+            messages = _mcap_in_log_time_order(path)
+            if messages is None:
+                messages = ((c.topic, ts, raw) for c, ts, raw in reader.messages())
+            for topic, timestamp, raw in messages:
+                if topic not in read:
+                    continue
+                if grid is not None and topic in stepped:
                     k = cdr_step(raw, grid[0])
                     if k is not None and k % grid[1]:
                         continue
-                rows[conn.topic].append((timestamp, deser(raw, conn.msgtype)))
+                msgtype = topics[topic].msgtype
+                decode = fast.get(msgtype)
+                rows[topic].append(
+                    (timestamp, decode(raw) if decode else deser(bytes(raw), msgtype))
+                )
         except BagError:
             raise
         except Exception as exc:  # truncated chunk, bad CDR, ...
@@ -223,36 +316,22 @@ def read_run(
             raise BagError(f"bag {path} topic {topic} has type {conn.msgtype}, expected {msgtype}")
         return rows[topic]
 
+    # rows of ODOM: (sec, nanosec, x, y, z, qx, qy, qz, qw, vx, vy, vz, wx, wy, wz);
+    # of WRENCH: (sec, nanosec, fx, fy, fz, tx, ty, tz) (bag/cdr.py)
     run_robots: dict[str, dict[str, np.ndarray]] = {}
     for name in robots:
-        odom = msgs(topic_odom(name), ODOM)
-        t_odom = np.array([_stamp(m.header) for _, m in odom], dtype=np.float64)
-        q = np.array(
-            [
-                (
-                    m.pose.pose.position.x,
-                    m.pose.pose.position.y,
-                    _yaw(
-                        m.pose.pose.orientation.x,
-                        m.pose.pose.orientation.y,
-                        m.pose.pose.orientation.z,
-                        m.pose.pose.orientation.w,
-                    ),
-                )
-                for _, m in odom
-            ],
-            dtype=np.float64,
-        ).reshape(-1, 3)
-        nu = np.array(
-            [(m.twist.twist.linear.x, m.twist.twist.angular.z) for _, m in odom], dtype=np.float64
-        ).reshape(-1, 2)
-        entry: dict[str, np.ndarray] = {"t_odom": t_odom, "q": q, "nu": nu}
+        odom = [m for _, m in msgs(topic_odom(name), ODOM)]
+        entry: dict[str, np.ndarray] = {
+            "t_odom": _stamps(odom),
+            "q": np.array(
+                [(m[2], m[3], _yaw(m[5], m[6], m[7], m[8])) for m in odom], dtype=np.float64
+            ).reshape(-1, 3),
+            "nu": np.array([(m[9], m[14]) for m in odom], dtype=np.float64).reshape(-1, 2),
+        }
         for key, kind in (("u", "control"), ("d", "disturbance")):
-            wr = msgs(f"/{name}/{kind}", WRENCH)
-            entry[f"t_{key}"] = np.array([_stamp(m.header) for _, m in wr], dtype=np.float64)
-            entry[key] = np.array(
-                [(m.wrench.force.x, m.wrench.torque.z) for _, m in wr], dtype=np.float64
-            ).reshape(-1, 2)
+            wr = [m for _, m in msgs(f"/{name}/{kind}", WRENCH)]
+            entry[f"t_{key}"] = _stamps(wr)
+            entry[key] = np.array([(m[2], m[7]) for m in wr], dtype=np.float64).reshape(-1, 2)
         est = msgs(f"/{name}/estimates", F64ARRAY)
         entry["t_est"] = np.array([ts * 1e-9 for ts, _ in est], dtype=np.float64)
         widths = {len(m.data) for _, m in est}
@@ -270,18 +349,12 @@ def read_run(
 
     edges = []
     for l in range(1, m_edges + 1):
-        em = msgs(topic_edge(l - 1), ODOM)
+        em = [m for _, m in msgs(topic_edge(l - 1), ODOM)]
         edges.append(
             {
-                "t": np.array([_stamp(m.header) for _, m in em], dtype=np.float64),
-                "z": np.array(
-                    [(m.pose.pose.position.x, m.pose.pose.position.y) for _, m in em],
-                    dtype=np.float64,
-                ).reshape(-1, 2),
-                "zdot": np.array(
-                    [(m.twist.twist.linear.x, m.twist.twist.linear.y) for _, m in em],
-                    dtype=np.float64,
-                ).reshape(-1, 2),
+                "t": _stamps(em),
+                "z": np.array([(m[2], m[3]) for m in em], dtype=np.float64).reshape(-1, 2),
+                "zdot": np.array([(m[9], m[10]) for m in em], dtype=np.float64).reshape(-1, 2),
             }
         )
 
