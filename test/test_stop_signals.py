@@ -154,3 +154,29 @@ def test_a_caller_goes_on_after_a_release(ros_env):
     assert proc.returncode == 7, out
     assert "still here, status 0" in out, out
     assert "releasing ROS still runs" not in out and "Timeout" not in out, out
+
+
+def test_exit_now_writes_the_profile_of_a_process_under_cprofile(tmp_path):
+    """``python -m cProfile -o FILE`` writes FILE when the program returns; ours end
+    through ``exit_now`` (no teardown), which writes it itself (``FORMATION_PROFILE_OUT``:
+    how ``FORMATION_DEMO_PROFILE`` profiles a child)."""
+    import os
+    import pstats
+
+    from formation_control.contract.signals import PROFILE_OUT
+
+    script = tmp_path / "prog.py"
+    script.write_text(
+        "from formation_control.contract.signals import exit_now\n"
+        "def busy():\n    return sum(range(10000))\n"
+        "busy()\nexit_now(3)\n"
+    )
+    for with_env in (False, True):
+        out = tmp_path / f"prog{with_env}.prof"
+        env = {**os.environ, PROFILE_OUT: str(out)} if with_env else dict(os.environ)
+        cmd = [sys.executable, "-m", "cProfile", "-o", str(out), str(script)]
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 3, proc.stderr
+        assert out.exists() == with_env
+    names = {func[2] for func in pstats.Stats(str(out)).stats}
+    assert "busy" in names

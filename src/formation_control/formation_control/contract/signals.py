@@ -69,8 +69,26 @@ def exit_now(status: int) -> NoReturn:
     its files and destroyed its ROS context (``nodes.lifecycle.release_ros``).
     """
     ignore_all()
+    _dump_profile()
     _flush_std()
     os._exit(status)
+
+
+#: where :func:`exit_now` writes the stats of the process's cProfile profiler
+#: (``python -m cProfile``), if it runs under one; the teardown that would write
+#: them is skipped
+PROFILE_OUT = "FORMATION_PROFILE_OUT"
+
+
+def _dump_profile() -> None:
+    out = os.environ.get(PROFILE_OUT)
+    profiler = sys.getprofile()
+    if out and hasattr(profiler, "dump_stats"):
+        try:
+            profiler.disable()
+            profiler.dump_stats(out)
+        except OSError as exc:
+            print(f"profile not written to {out}: {exc}", file=sys.stderr)
 
 
 class _Timespec(ctypes.Structure):

@@ -62,6 +62,7 @@ from formation_control.contract.processes import (
     run_processes,
     select_processes,
 )
+from formation_control.contract.signals import PROFILE_OUT
 
 from .demo_args import DemoError, default_scenario, parse_args, validate
 from .forked import ForkedProcess, can_fork, node_module, preload
@@ -188,14 +189,18 @@ def run(args, scenario) -> int:
         for child in children:
             if sigs.received:
                 break
+            child_env = env
             if child.name in profiled:  # python -m cProfile -o logs/<name>.prof <exe> ...
                 prof = group.log_dir / f"{child.name}.prof"
                 group.log_dir.mkdir(parents=True, exist_ok=True)
                 exe = child.cmd[0] if child.cmd[0] != sys.executable else None
                 if exe is not None:
                     child.cmd = [sys.executable, "-m", "cProfile", "-o", str(prof)] + child.cmd
+                    # our executables end without the interpreter's teardown, hence
+                    # without cProfile's own dump (contract.signals.exit_now)
+                    child_env = {**env, PROFILE_OUT: str(prof)}
             try:
-                group.start(child, env)
+                group.start(child, child_env)
             except OSError as exc:  # the started ones are stopped below
                 raise DemoError(f"cannot start {child.name} ({child.cmd[0]}): {exc}") from None
             how = "fork" if isinstance(child.proc, ForkedProcess) else "exec"
