@@ -22,7 +22,7 @@ bag (``formation_analyze``'s), which is timed apart (``total``).
     source scripts/env.sh
     python bench/bench_scaling.py [--robots 4,8,16,32] [--duration 3] [--seed 14]
                                   [--harmonics 1] [--only record|no-record] [--timeout 600]
-                                  [--robots-per-process 1[,4,...]]
+                                  [--robots-per-process 1[,4,...]] [--exec]
 
 Each run gets its own ``ROS_DOMAIN_ID`` (``--domain`` and up, default 180) and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``.
@@ -85,6 +85,8 @@ def run(
     ]
     if not record:
         cmd.append("--no-record")
+    if args.exec:
+        cmd.append("--exec")
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     timed_out = False
@@ -155,6 +157,9 @@ def main(argv=None) -> int:
     ap.add_argument("--timeout", type=float, default=600.0, help="wall seconds per run")
     ap.add_argument("--domain", type=int, default=180, help="first ROS_DOMAIN_ID")
     ap.add_argument("--keep", action="store_true", help="keep the run directories")
+    ap.add_argument(
+        "--exec", action="store_true", help="formation_demo --exec (children exec'd, not forked)"
+    )
     ap.add_argument(
         "--robots-per-process",
         default="1",
