@@ -146,8 +146,14 @@ def test_kill_and_wait_like_popen(monkeypatch, tmp_path):
     proc.send_signal(signal.SIGINT)  # ended: nothing to signal, no error
 
 
+def _python_passes(code: str) -> None:
+    """``code`` run in a fresh interpreter (its asserts) ends with status 0."""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+
+
 def test_preload_imports_the_node_modules_and_freezes_the_heap():
-    code = (
+    _python_passes(
         "import gc, sys\n"
         "from formation_control.tools.forked import preload\n"
         "preload(['exosystem'])\n"
@@ -157,13 +163,11 @@ def test_preload_imports_the_node_modules_and_freezes_the_heap():
         "assert gc.get_freeze_count() > 10000, gc.get_freeze_count()\n"
         "import rclpy; assert not rclpy.ok()\n"
     )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
     assert forked.NODE_MODULES["formation_robot"] == "robot"
 
 
 def test_no_fork_from_a_process_with_threads_or_a_ros_context(ros_env):
-    code = (
+    _python_passes(
         "import threading, time\n"
         "from formation_control.tools.forked import can_fork\n"
         "assert can_fork()\n"
@@ -177,5 +181,3 @@ def test_no_fork_from_a_process_with_threads_or_a_ros_context(ros_env):
         "rclpy.shutdown()\n"
         "assert can_fork()\n"
     )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr

@@ -1,8 +1,8 @@
 """The demo's node processes as forks of the demo, with the node modules loaded once.
 
 Every node process of a run imports rclpy, numpy and its node module before it
-makes its first node: about 0.3 s of CPU each, with every process of the run
-starting at once on the same cores.  :func:`preload` imports those modules into
+makes its first node, and every process of the run starts at once on the same
+cores (docs/performance.md has the figures).  :func:`preload` imports those modules into
 the demo once, before its own ROS context exists (no DDS thread yet), and
 :func:`fork_node` starts a node process as a fork of it that runs the
 executable's entry point (:mod:`formation_control.nodes.entry`) as the installed
@@ -101,7 +101,7 @@ class ForkedProcess:
         if self.returncode is None:
             try:
                 pid, status = os.waitpid(self.pid, os.WNOHANG)
-            except ChildProcessError:  # reaped elsewhere: its status is lost
+            except ChildProcessError:  # reaped elsewhere: ended, its status unknown
                 self.returncode = -signal.SIGKILL
                 return self.returncode
             if pid == self.pid:
