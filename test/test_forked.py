@@ -181,3 +181,15 @@ def test_no_fork_from_a_process_with_threads_or_a_ros_context(ros_env):
         "rclpy.shutdown()\n"
         "assert can_fork()\n"
     )
+
+
+def test_lttng_ust_fork_hooks_are_found_where_rclpy_loads_lttng(tmp_path):
+    """rclpy's libraries load LTTng-UST; a fork without exec must go through its hooks."""
+    _python_passes(
+        "import rclpy\n"
+        "from formation_control.tools.forked import _ust_fork_hooks\n"
+        "maps = open('/proc/self/maps').read()\n"
+        "hooks = _ust_fork_hooks()\n"
+        "assert (hooks is not None) == ('/liblttng-ust' in maps), maps.count('lttng')\n"
+        "assert hooks is None or len(hooks) == 3\n"
+    )

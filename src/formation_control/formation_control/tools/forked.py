@@ -124,6 +124,44 @@ class ForkedProcess:
         self.send_signal(signal.SIGKILL)
 
 
+_SIGSET_BYTES = 128  # glibc's sigset_t
+#: LTTng-UST's fork hooks (what ``liblttng-ust-fork.so`` calls around a fork), by ABI
+_UST_HOOKS = (
+    ("lttng_ust_before_fork", "lttng_ust_after_fork_parent", "lttng_ust_after_fork_child"),
+    ("ust_before_fork", "ust_after_fork_parent", "ust_after_fork_child"),
+)
+
+
+def _ust_fork_hooks() -> tuple | None:
+    """LTTng-UST's before/after-fork hooks, if this process has loaded LTTng-UST.
+
+    rclpy's libraries come with LTTng-UST tracepoints (``tracetools``), whose listener
+    threads take LTTng-UST's lock now and then; LTTng requires a process that forks
+    without exec to call these hooks (which take and release that lock and reset the
+    child's tracing state), else a fork that catches the lock taken leaves the child
+    hung at its first tracepoint registration.
+    """
+    try:
+        with open("/proc/self/maps", encoding="ascii", errors="replace") as fh:
+            paths = {line.split()[-1] for line in fh if "/liblttng-ust" in line}
+    except OSError:
+        return None
+    for path in sorted(paths):
+        name = Path(path).name
+        if not name.startswith("liblttng-ust") or any(
+            part in name for part in ("-tracepoint", "-fork", "-ctl", "-common", "-dl")
+        ):
+            continue
+        try:
+            lib = ctypes.CDLL(path, mode=os.RTLD_NOLOAD | os.RTLD_NOW)
+        except OSError:
+            continue
+        for names in _UST_HOOKS:
+            if all(hasattr(lib, n) for n in names):
+                return tuple(getattr(lib, n) for n in names)
+    return None
+
+
 def _set_comm(name: str) -> None:
     try:
         libc = ctypes.CDLL("libc.so.6", use_errno=True)
@@ -159,8 +197,19 @@ def fork_node(
     for stream in (sys.stdout, sys.stderr):
         stream.flush()
     blocked = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    ust = _ust_fork_hooks()
+    ust_mask = ctypes.create_string_buffer(_SIGSET_BYTES)
     try:
-        pid = os.fork()
+        if ust:
+            ust[0](ust_mask)
+        try:
+            pid = os.fork()
+        except OSError:
+            if ust:
+                ust[1](ust_mask)
+            raise
+        if ust:
+            ust[2 if pid == 0 else 1](ust_mask)
         if pid == 0:  # the child: never returns
             status = 1
             try:
