@@ -57,8 +57,11 @@ def node_module(cmd: list[str]) -> str | None:
 
 
 def can_fork() -> bool:
-    """Whether a fork of this process can run a node: one thread (a fork copies only
-    the caller's, with whatever locks the others held) and no ROS context yet."""
+    """Whether a fork of this process can run a node: one Python thread (a fork copies
+    only the caller's, with whatever locks the others held) and no ROS context yet.
+    The native threads of the libraries loaded by then handle a fork: OpenBLAS's
+    through its own fork handlers, LTTng-UST's through the hooks :func:`fork_node`
+    calls."""
     import threading
 
     if threading.active_count() != 1:
