@@ -50,6 +50,7 @@ from operator import itemgetter
 from pathlib import Path
 
 import numpy as np
+from mcap.opcode import Opcode
 
 from formation_control.contract.timing import stamp_seconds
 from formation_control.contract.topics import (
@@ -139,11 +140,13 @@ def _one_line(exc: BaseException) -> str:
 
 _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
-_U64 = struct.Struct("<Q")
 _RECORD = struct.Struct("<BQ")  # opcode, body length
 _MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _CHUNK = struct.Struct("<QQQI")  # message start and end time, uncompressed size, CRC
-_OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_DATA_END, _OP_FOOTER = 0x04, 0x05, 0x06, 0x0F, 0x02
+# plain ints for the per-record comparisons
+_OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_DATA_END, _OP_FOOTER = (
+    int(op) for op in (Opcode.CHANNEL, Opcode.MESSAGE, Opcode.CHUNK, Opcode.DATA_END, Opcode.FOOTER)
+)
 
 
 def _channel(data: memoryview, body: int, topics: dict[int, str]) -> None:
