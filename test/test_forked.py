@@ -183,7 +183,7 @@ def test_no_fork_from_a_process_with_threads_or_a_ros_context(ros_env):
     )
 
 
-def test_lttng_ust_fork_hooks_are_found_where_rclpy_loads_lttng(tmp_path):
+def test_lttng_ust_fork_hooks_are_found_where_rclpy_loads_lttng():
     """rclpy's libraries load LTTng-UST; a fork without exec must go through its hooks."""
     _python_passes(
         "import rclpy\n"

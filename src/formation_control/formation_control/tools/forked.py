@@ -141,7 +141,7 @@ def _ust_fork_hooks() -> tuple | None:
     rclpy's libraries come with LTTng-UST tracepoints (``tracetools``), whose listener
     threads take LTTng-UST's lock now and then; LTTng requires a process that forks
     without exec to call these hooks (which take and release that lock and reset the
-    child's tracing state), else a fork that catches the lock taken leaves the child
+    child's tracing state): a fork that catches the lock taken can leave the child
     hung at its first tracepoint registration.
     """
     try:
