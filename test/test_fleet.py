@@ -333,6 +333,49 @@ def test_robot_without_a_file_runs_from_the_schedule(fleet, tmp_path):
     assert_csv_close(tmp_path / "analysis" / "timeseries.csv", ref / "timeseries.csv")
 
 
+MUTE_SCHEDULE = """
+import json, sys, time, rclpy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+rclpy.init()
+node = rclpy.create_node('mute_supervisor')
+qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+pub = node.create_publisher(String, '/formation/schedule', qos)
+seen, at_once = set(), 0
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.05)
+    infos = node.get_subscriptions_info_by_topic('/formation/schedule')
+    now = [bytes(i.endpoint_gid) for i in infos if i.node_namespace == '/robot_1']
+    seen.update(now)
+    at_once = max(at_once, len(now))
+print(json.dumps({'distinct': len(seen), 'at_once': at_once}), flush=True)
+"""
+
+
+def test_a_schedule_publisher_that_delivers_nothing_is_subscribed_to_again(fleet, ros_env):
+    """A matched schedule publisher that sent nothing for 2 s: the robot's nodes make
+    new readers (a new match gets the writer's history again), one warning each."""
+    import json
+    import sys
+
+    mute = subprocess.Popen(
+        [sys.executable, "-c", MUTE_SCHEDULE, "9"],
+        env=ros_env.env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    f = fleet(mode="lockstep", duration=1.0)
+    f.start("robot_1")
+    out, _ = mute.communicate(timeout=60)
+    seen = json.loads(out.strip().splitlines()[-1])
+    f.stop()
+    log = f.log("robot_1")
+    again = [ln for ln in log.splitlines() if "subscribing again" in ln]
+    assert again and all("WARN" in ln and "/formation/schedule" in ln for ln in again), log
+    # the same number of readers at any time, new ones over time
+    assert seen["at_once"] >= 1 and seen["distinct"] > seen["at_once"], (seen, log)
+
+
 # ---------------------------------------------------------------------- faults
 def _started(f: Fleet) -> float:
     got = f.supervisor_line(r"^graph complete", 120)

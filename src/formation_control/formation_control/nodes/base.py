@@ -69,6 +69,9 @@ from .params import declare
 #: this process's instance in the fleet's status reports (a restart is a new one)
 INSTANCE = uuid.uuid4().hex[:12]
 WAIT_LOG_PERIOD = 3.0  # s between "waiting for ..." lines before the start
+#: s a matched schedule publisher may have delivered nothing before the node
+#: subscribes again (the supervisor publishes the schedule as it starts)
+SCHEDULE_RESUBSCRIBE_AFTER = 2.0
 KEEP_ALIVE_PERIOD = HEARTBEAT_PERIOD  # s: a long callback sends the heartbeat this often
 #: the start's first arrival in this process (monotonic, system time) by the run's
 #: ``start_time``: every node of a process times its steps from it.  A node's own
@@ -155,6 +158,11 @@ class FormationNode(Node):
         self.pub_status = self.create_publisher(String, TOPIC_STATUS, qos_profile(QOS_STATUS))
         self._schedule_sub = self.create_subscription(
             String, TOPIC_SCHEDULE, self._on_schedule, latched
+        )
+        self._schedule_matched_at: float | None = None  # monotonic, while nothing came
+        self.schedule_resubscribed = 0
+        self._schedule_timer = self.create_timer(
+            0.25, self._check_schedule_delivery, clock=self._steady
         )
         self.create_subscription(String, TOPIC_PHASE, self._on_phase, latched)
         self.create_timer(HEARTBEAT_PERIOD, self.report_status, clock=self._steady)
@@ -247,6 +255,39 @@ class FormationNode(Node):
             self.get_logger().info("waiting for " + "; ".join(missing))
 
     # ------------------------------------------------------------ schedule/phase
+    def _check_schedule_delivery(self) -> None:
+        """Subscribe to the schedule again when its matched publisher delivered nothing.
+
+        The supervisor publishes the schedule latched (transient local) as it
+        starts, so a reader that matches it gets it from the writer's history at
+        once.  Fast DDS has left a late joiner matched with nothing received for
+        the rest of a run (a restarted robot in CI; robots of N = 16 and 32 at
+        start-up, docs/performance.md).  A new reader is a new match, to which
+        the writer sends its history again.
+        """
+        if self.schedule is not None or self.failure is not None:
+            self._schedule_timer.cancel()
+            return
+        now = time.monotonic()
+        if self._schedule_sub.get_publisher_count() < 1:
+            self._schedule_matched_at = None
+            return
+        if self._schedule_matched_at is None:
+            self._schedule_matched_at = now
+            return
+        if now - self._schedule_matched_at < SCHEDULE_RESUBSCRIBE_AFTER:
+            return
+        self.get_logger().warning(
+            f"nothing on {TOPIC_SCHEDULE} {SCHEDULE_RESUBSCRIBE_AFTER:g} s after matching "
+            "its publisher: subscribing again"
+        )
+        self.destroy_subscription(self._schedule_sub)
+        self._schedule_sub = self.create_subscription(
+            String, TOPIC_SCHEDULE, self._on_schedule, qos_profile(QOS_LATCHED)
+        )
+        self._schedule_matched_at = None
+        self.schedule_resubscribed += 1
+
     def _on_schedule(self, msg: String) -> None:
         if self._started or self.failure is not None:
             return
