@@ -70,8 +70,11 @@ from .params import declare
 INSTANCE = uuid.uuid4().hex[:12]
 WAIT_LOG_PERIOD = 3.0  # s between "waiting for ..." lines before the start
 #: s a matched schedule publisher may have delivered nothing before the node
-#: subscribes again (the supervisor publishes the schedule as it starts)
+#: subscribes again (the supervisor publishes the schedule as it starts); doubled
+#: after each try, up to ``SCHEDULE_RESUBSCRIBE_MAX``: on a loaded start-up every new
+#: reader is discovery traffic to every participant
 SCHEDULE_RESUBSCRIBE_AFTER = 2.0
+SCHEDULE_RESUBSCRIBE_MAX = 16.0
 KEEP_ALIVE_PERIOD = HEARTBEAT_PERIOD  # s: a long callback sends the heartbeat this often
 #: the start's first arrival in this process (monotonic, system time) by the run's
 #: ``start_time``: every node of a process times its steps from it.  A node's own
@@ -275,11 +278,13 @@ class FormationNode(Node):
         if self._schedule_matched_at is None:
             self._schedule_matched_at = now
             return
-        if now - self._schedule_matched_at < SCHEDULE_RESUBSCRIBE_AFTER:
+        wait = min(SCHEDULE_RESUBSCRIBE_AFTER * 2**self.schedule_resubscribed,
+                   SCHEDULE_RESUBSCRIBE_MAX)  # fmt: skip
+        if now - self._schedule_matched_at < wait:
             return
         self.get_logger().warning(
-            f"nothing on {TOPIC_SCHEDULE} {SCHEDULE_RESUBSCRIBE_AFTER:g} s after matching "
-            "its publisher: subscribing again"
+            f"nothing on {TOPIC_SCHEDULE} {wait:g} s after matching its publisher: "
+            "subscribing again"
         )
         self.destroy_subscription(self._schedule_sub)
         self._schedule_sub = self.create_subscription(
