@@ -30,6 +30,7 @@ from formation_control.contract.discovery import (
     LOCALHOST_REACH,
     fleet_profile_environment,
     localhost_peer_ports,
+    replaced_shm_ports,
 )
 from formation_control.nodes.base import FormationNode
 from formation_control.nodes.common import FASTDDS_PROFILE, use_fastdds_profile
@@ -440,3 +441,38 @@ def test_throttled_warning_builds_the_message_only_when_it_logs():
     assert built == [0]
     FormationNode.warn_throttled(probe, "stale", lambda: "again", period=0.0)
     assert probe.lines[-1] == "again"
+
+
+MAPS = """\
+7f4b0181d000-7f4b0182a000 rw-s 00000000 00:1c 3321929    /dev/shm/fastrtps_port31233
+7f4b0185e000-7f4b0186b000 rw-s 00000000 00:1c 3358058    /dev/shm/fastrtps_port7028 (deleted)
+7f4b0186b000-7f4b01878000 rw-s 00000000 00:1c 3358059    /dev/shm/fastrtps_port31189 (deleted)
+7f4b01c51000-7f4b01c5e000 rw-s 00000000 00:1c 3356065    /dev/shm/fastrtps_port7026
+7f4b01c5e000-7f4b01c6b000 rw-s 00000000 00:1c 3355803    /dev/shm/fastrtps_0d94674f613bbf10
+"""
+
+
+def test_replaced_shm_ports_are_own_ports_mapped_deleted():
+    """Own = the port's lock file held open; replaced = its file mapped deleted (a
+    32-robot run's stuck robot had its port 31189 so; 7028 was another's)."""
+    own = ["/dev/shm/fastrtps_port31189_el", "/dev/shm/fastrtps_port7026_el", "socket:[1]"]
+    assert replaced_shm_ports(MAPS, own) == [31189]
+    assert replaced_shm_ports(MAPS, ["/dev/shm/fastrtps_port7026_el"]) == []
+    assert replaced_shm_ports(MAPS, ["/dev/shm/fastrtps_port7028_el (deleted)"]) == [7028]
+    assert replaced_shm_ports("", own) == []
+
+
+def test_replaced_shm_ports_of_a_live_participant_is_empty(rclpy_module):
+    """A participant of this process: its ports' lock files are open here, whole."""
+    node = rclpy_module.create_node("shm_ports_probe")
+    try:
+        targets = []
+        for fd in os.listdir("/proc/self/fd"):
+            try:
+                targets.append(os.readlink(f"/proc/self/fd/{fd}"))
+            except OSError:
+                continue
+        assert any("fastrtps_port" in t and t.endswith("_el") for t in targets), targets
+        assert replaced_shm_ports() == []
+    finally:
+        node.destroy_node()

@@ -22,6 +22,7 @@ warning when the fleet is larger than its reach).
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
@@ -34,6 +35,7 @@ __all__ = [
     "PROFILE_VARS",
     "fleet_profile_environment",
     "localhost_peer_ports",
+    "replaced_shm_ports",
     "write_localhost_profile",
 ]
 
@@ -154,3 +156,38 @@ def fleet_profile_environment(
             "may not discover each other"
         )
     return {"FASTRTPS_DEFAULT_PROFILES_FILE": str(path)}, None
+
+
+_OWN_PORT_LOCK = re.compile(r"/fast(?:rtps|dds)_port(\d{1,5})_el(?: \(deleted\))?$")
+_DELETED_PORT = re.compile(r"/fast(?:rtps|dds)_port(\d{1,5}) \(deleted\)$", re.MULTILINE)
+
+
+def replaced_shm_ports(
+    maps: str | None = None, fd_targets: Sequence[str] | None = None
+) -> list[int]:
+    """This process's Fast DDS shared-memory listening ports whose file another
+    participant replaced: nothing sent to them over shared memory reaches it.
+
+    A participant listens on the ports whose lock file (``fastrtps_port<n>_el``)
+    it holds open.  When another participant, starting at the same moment, takes
+    such a port for a dead one's (its lock not yet taken) and makes it anew, the
+    listener keeps the old file mapped, deleted (``(deleted)`` in
+    ``/proc/self/maps``), and every writer opens the new one.  Seen at 32 robots
+    on 2 cores (docs/performance.md).  ``maps``/``fd_targets`` default to
+    ``/proc/self/maps`` and the targets of ``/proc/self/fd``; [] where /proc is not.
+    """
+    try:
+        if maps is None:
+            with open("/proc/self/maps", encoding="utf-8", errors="replace") as fh:
+                maps = fh.read()
+        if fd_targets is None:
+            fd_targets = []
+            for fd in os.listdir("/proc/self/fd"):
+                try:
+                    fd_targets.append(os.readlink(f"/proc/self/fd/{fd}"))
+                except OSError:
+                    continue
+    except OSError:
+        return []
+    own = {int(m.group(1)) for t in fd_targets if (m := _OWN_PORT_LOCK.search(t))}
+    return sorted(own & {int(n) for n in _DELETED_PORT.findall(maps)})

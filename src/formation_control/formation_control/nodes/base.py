@@ -29,6 +29,7 @@ from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
+from formation_control.contract.discovery import replaced_shm_ports
 from formation_control.contract.fleet import (
     CLOCK_OFFSET_WARN,
     HEARTBEAT_PERIOD,
@@ -256,6 +257,17 @@ class FormationNode(Node):
         missing = self.waiting_for()
         if missing:
             self.get_logger().info("waiting for " + "; ".join(missing))
+        replaced = replaced_shm_ports()
+        if replaced and replaced != self._replaced_ports:
+            self._replaced_ports = replaced
+            self.get_logger().warning(
+                "this process's Fast DDS shared-memory port(s) "
+                f"{', '.join(map(str, replaced))} were made anew by another participant "
+                "(a start-up race): what is sent to this process over shared memory does "
+                "not reach it; restart it"
+            )
+
+    _replaced_ports: list[int] = []  # the last replaced_shm_ports() warned of
 
     # ------------------------------------------------------------ schedule/phase
     def _check_schedule_delivery(self) -> None:
