@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from formation_control.tools.fastdds_shm import SHM_DIR, clean_zombie_shm
+from formation_control.tools.fastdds_shm import SHM_DIR, clean_zombie_shm, port_locks_held
 
 
 def test_unlocked_files_go_and_held_ones_stay(tmp_path):
@@ -147,3 +147,20 @@ def test_a_killed_participants_files_are_removed_a_live_ones_kept(ros_env):
         live.kill()
         live.wait()
         clean_zombie_shm()
+
+
+def test_port_locks_held_counts_a_participants_two_ports(ros_env):
+    """What formation_demo waits for before the next child of a large fleet."""
+    if not SHM_DIR.is_dir():
+        pytest.skip(f"{SHM_DIR} is absent: no shared-memory transport here")
+    bare = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    live = _participant(ros_env.env())
+    try:
+        assert port_locks_held(live.pid) == 2
+        assert port_locks_held(bare.pid) == 0
+    finally:
+        for p in (bare, live):
+            p.kill()
+            p.wait()
+        clean_zombie_shm()
+    assert port_locks_held(live.pid) == -1

@@ -65,6 +65,7 @@ from formation_control.contract.processes import (
 from formation_control.contract.signals import PROFILE_OUT
 
 from .demo_args import DemoError, default_scenario, parse_args, validate
+from .fastdds_shm import port_locks_held
 from .forked import ForkedProcess, can_fork, node_module, preload
 from .process_group import GRACE, RECORDER_GRACE, Child, ProcessGroup, executable
 from .progress import Listener, RunProgress, value_at
@@ -83,6 +84,11 @@ __all__ = [
 POLL = 0.05  # s, main loop period
 STALL_TIMEOUT = 60.0  # s without sim-time progress (after the first /clock) = stalled
 START_TIMEOUT = 120.0  # s until the first /clock message
+#: fleets of more processes than this start them one participant at a time
+#: (docs/design.md, "Process set-up"): the next child once the last holds its
+#: shared-memory ports, or after ``STAGGER_WAIT`` s
+STAGGER_ABOVE = 16
+STAGGER_WAIT = 3.0  # s
 RECORDER_TIMEOUT = 30.0  # s the recorder may keep running after the supervisor exited
 
 
@@ -153,6 +159,18 @@ def _say(text: str, stream=None) -> None:
     stream.flush()
 
 
+def _await_ports(child: Child, sigs) -> None:
+    """Until ``child``'s participant holds its shared-memory ports (or it exited, or
+    ``STAGGER_WAIT`` passed): a participant that opens a port another has made but
+    not yet locked takes it for a dead one's and makes it anew, and the maker then
+    listens on a deleted file (``contract.discovery.replaced_shm_ports``)."""
+    end = time.monotonic() + STAGGER_WAIT
+    while time.monotonic() < end and not sigs.received and child.proc.poll() is None:
+        if port_locks_held(child.pid) >= 2:
+            return
+        time.sleep(0.01)
+
+
 def run(args, scenario) -> int:
     if args.discovery is not None:  # our listener too
         os.environ.update(discovery_environment(args.discovery))
@@ -205,6 +223,8 @@ def run(args, scenario) -> int:
                 raise DemoError(f"cannot start {child.name} ({child.cmd[0]}): {exc}") from None
             how = "fork" if isinstance(child.proc, ForkedProcess) else "exec"
             _say(f"[demo] started {child.name} pid {child.pid} ({how})")
+            if len(children) > STAGGER_ABOVE:
+                _await_ports(child, sigs)
         (args.out / "pids.json").write_text(
             json.dumps(
                 {"demo": os.getpid(), "pgid": group.pgid, **{c.name: c.pid for c in group.children}}

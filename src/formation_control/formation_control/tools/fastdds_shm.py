@@ -28,7 +28,14 @@ import re
 import time
 from pathlib import Path
 
-__all__ = ["SHM_DIR", "STUCK_AFTER", "clean_zombie_shm", "stuck_segments", "zombie_locks"]
+__all__ = [
+    "SHM_DIR",
+    "STUCK_AFTER",
+    "clean_zombie_shm",
+    "port_locks_held",
+    "stuck_segments",
+    "zombie_locks",
+]
 
 SHM_DIR = Path("/dev/shm")
 _LOCK = re.compile(r"^fast(?:rtps|dds)_(?:port\d{1,5}|[0-9a-z]{16})(_el|_sl)$")
@@ -101,3 +108,24 @@ def clean_zombie_shm(directory: Path = SHM_DIR) -> int:
             except OSError:
                 pass
     return len(victims)
+
+
+_PORT_LOCK = re.compile(r"/fast(?:rtps|dds)_port\d{1,5}_el$")
+
+
+def port_locks_held(pid: int) -> int:
+    """How many Fast DDS shared-memory listening ports process ``pid`` holds (the
+    lock files ``fastrtps_port<n>_el`` it has open): a participant holds two once its
+    transport is up (-1 if the process is gone)."""
+    try:
+        fds = os.listdir(f"/proc/{pid}/fd")
+    except OSError:
+        return -1
+    held = 0
+    for fd in fds:
+        try:
+            if _PORT_LOCK.search(os.readlink(f"/proc/{pid}/fd/{fd}")):
+                held += 1
+        except OSError:
+            continue
+    return held
