@@ -10,6 +10,7 @@ import sys
 
 import pytest
 
+from formation_control.contract.discovery import open_files
 from formation_control.tools.fastdds_shm import SHM_DIR, clean_zombie_shm, port_locks_held
 
 
@@ -116,11 +117,7 @@ def _owned_shm(pid: int) -> set[str]:
         path = line.split(None, 5)[-1].strip()
         if path.startswith(f"{SHM_DIR}/fastrtps_"):
             names.add(path.rsplit("/", 1)[1])
-    for fd in os.listdir(f"/proc/{pid}/fd"):
-        try:
-            target = os.readlink(f"/proc/{pid}/fd/{fd}")
-        except OSError:
-            continue
+    for target in open_files(pid) or []:
         if target.startswith(f"{SHM_DIR}/fastrtps_"):
             names.add(target.rsplit("/", 1)[1])
     locks = {n for n in names if n.endswith("_el")}

@@ -30,7 +30,9 @@ from formation_control.contract.discovery import (
     LOCALHOST_REACH,
     fleet_profile_environment,
     localhost_peer_ports,
+    open_files,
     replaced_shm_ports,
+    shm_ports_held,
 )
 from formation_control.nodes.base import FormationNode
 from formation_control.nodes.common import FASTDDS_PROFILE, use_fastdds_profile
@@ -466,13 +468,8 @@ def test_replaced_shm_ports_of_a_live_participant_is_empty(rclpy_module):
     """A participant of this process: its ports' lock files are open here, whole."""
     node = rclpy_module.create_node("shm_ports_probe")
     try:
-        targets = []
-        for fd in os.listdir("/proc/self/fd"):
-            try:
-                targets.append(os.readlink(f"/proc/self/fd/{fd}"))
-            except OSError:
-                continue
-        assert any("fastrtps_port" in t and t.endswith("_el") for t in targets), targets
+        targets = open_files()
+        assert shm_ports_held(targets), targets
         assert replaced_shm_ports() == []
     finally:
         node.destroy_node()

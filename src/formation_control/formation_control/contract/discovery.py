@@ -35,7 +35,9 @@ __all__ = [
     "PROFILE_VARS",
     "fleet_profile_environment",
     "localhost_peer_ports",
+    "open_files",
     "replaced_shm_ports",
+    "shm_ports_held",
     "write_localhost_profile",
 ]
 
@@ -162,32 +164,51 @@ _OWN_PORT_LOCK = re.compile(r"/fast(?:rtps|dds)_port(\d{1,5})_el(?: \(deleted\))
 _DELETED_PORT = re.compile(r"/fast(?:rtps|dds)_port(\d{1,5}) \(deleted\)$", re.MULTILINE)
 
 
+def open_files(pid: int | str = "self") -> list[str] | None:
+    """The targets of process ``pid``'s open file descriptors (``/proc/<pid>/fd``);
+    None if the process is gone or there is no /proc."""
+    try:
+        fds = os.listdir(f"/proc/{pid}/fd")
+    except OSError:
+        return None
+    targets = []
+    for fd in fds:
+        try:
+            targets.append(os.readlink(f"/proc/{pid}/fd/{fd}"))
+        except OSError:  # closed meanwhile
+            continue
+    return targets
+
+
+def shm_ports_held(fd_targets: Sequence[str]) -> set[int]:
+    """The Fast DDS shared-memory ports a process listens on: those whose lock file
+    (``fastrtps_port<n>_el``) is among its open files ``fd_targets``."""
+    return {int(m.group(1)) for t in fd_targets if (m := _OWN_PORT_LOCK.search(t))}
+
+
 def replaced_shm_ports(
     maps: str | None = None, fd_targets: Sequence[str] | None = None
 ) -> list[int]:
     """This process's Fast DDS shared-memory listening ports whose file another
     participant replaced: nothing sent to them over shared memory reaches it.
 
-    A participant listens on the ports whose lock file (``fastrtps_port<n>_el``)
-    it holds open.  When another participant, starting at the same moment, takes
-    such a port for a dead one's (its lock not yet taken) and makes it anew, the
-    listener keeps the old file mapped, deleted (``(deleted)`` in
+    A participant listens on the ports whose lock file it holds open
+    (:func:`shm_ports_held`).  When another participant, starting at the same
+    moment, takes such a port for a dead one's (its lock not yet taken) and makes
+    it anew, the listener keeps the old file mapped, deleted (``(deleted)`` in
     ``/proc/self/maps``), and every writer opens the new one.  Seen at 32 robots
     on 2 cores (docs/performance.md).  ``maps``/``fd_targets`` default to
-    ``/proc/self/maps`` and the targets of ``/proc/self/fd``; [] where /proc is not.
+    ``/proc/self/maps`` and :func:`open_files`; [] where /proc is not.
     """
+    if fd_targets is None:
+        fd_targets = open_files()
     try:
         if maps is None:
             with open("/proc/self/maps", encoding="utf-8", errors="replace") as fh:
                 maps = fh.read()
-        if fd_targets is None:
-            fd_targets = []
-            for fd in os.listdir("/proc/self/fd"):
-                try:
-                    fd_targets.append(os.readlink(f"/proc/self/fd/{fd}"))
-                except OSError:
-                    continue
     except OSError:
         return []
-    own = {int(m.group(1)) for t in fd_targets if (m := _OWN_PORT_LOCK.search(t))}
-    return sorted(own & {int(n) for n in _DELETED_PORT.findall(maps)})
+    if fd_targets is None:
+        return []
+    deleted = {int(n) for n in _DELETED_PORT.findall(maps)}
+    return sorted(shm_ports_held(fd_targets) & deleted)

@@ -28,6 +28,8 @@ import re
 import time
 from pathlib import Path
 
+from formation_control.contract.discovery import open_files, shm_ports_held
+
 __all__ = [
     "SHM_DIR",
     "STUCK_AFTER",
@@ -110,22 +112,9 @@ def clean_zombie_shm(directory: Path = SHM_DIR) -> int:
     return len(victims)
 
 
-_PORT_LOCK = re.compile(r"/fast(?:rtps|dds)_port\d{1,5}_el$")
-
-
 def port_locks_held(pid: int) -> int:
     """How many Fast DDS shared-memory listening ports process ``pid`` holds (the
     lock files ``fastrtps_port<n>_el`` it has open): a participant holds two once its
     transport is up (-1 if the process is gone)."""
-    try:
-        fds = os.listdir(f"/proc/{pid}/fd")
-    except OSError:
-        return -1
-    held = 0
-    for fd in fds:
-        try:
-            if _PORT_LOCK.search(os.readlink(f"/proc/{pid}/fd/{fd}")):
-                held += 1
-        except OSError:
-            continue
-    return held
+    targets = open_files(pid)
+    return -1 if targets is None else len(shm_ports_held(targets))
