@@ -276,9 +276,10 @@ class FormationNode(Node):
         The supervisor publishes the schedule latched (transient local) as it
         starts, so a reader that matches it gets it from the writer's history at
         once.  Fast DDS has left a late joiner matched with nothing received for
-        the rest of a run (a restarted robot in CI; robots of N = 16 and 32 at
-        start-up, docs/performance.md).  A new reader is a new match, to which
-        the writer sends its history again.
+        the rest of a run (a restarted robot in CI).  A new reader is a new match,
+        to which the writer sends its history again.  A process whose own
+        shared-memory port was made anew receives nothing from anyone, and this
+        does not help it (:meth:`_log_waiting` warns of that).
         """
         if self.schedule is not None or self.failure is not None:
             self._schedule_timer.cancel()
