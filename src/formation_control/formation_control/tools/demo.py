@@ -162,8 +162,9 @@ def _say(text: str, stream=None) -> None:
 def _await_ports(child: Child, sigs) -> None:
     """Until ``child``'s participant holds its shared-memory ports (or it exited, or
     ``STAGGER_WAIT`` passed): a participant that opens a port another has made but
-    not yet locked takes it for a dead one's and makes it anew, and the maker then
-    listens on a deleted file (``contract.discovery.replaced_shm_ports``)."""
+    not yet locked, or whose listener a fleet's start starves of the CPU, takes it for
+    a dead one's and makes it anew, and the maker then listens on a deleted file
+    (``contract.discovery.replaced_shm_ports``; docs/design.md, "Process set-up")."""
     end = time.monotonic() + STAGGER_WAIT
     while time.monotonic() < end and not sigs.received and child.proc.poll() is None:
         if port_locks_held(child.pid) >= 2:
