@@ -180,3 +180,106 @@ def test_exit_now_writes_the_profile_of_a_process_under_cprofile(tmp_path):
         assert out.exists() == with_env
     names = {func[2] for func in pstats.Stats(str(out)).stats}
     assert "busy" in names
+
+
+_STUCK_AT_START = """
+import ctypes, os, signal, sys
+from rclpy.task import Future
+from formation_control.nodes import lifecycle
+
+lifecycle.START_STALL = float(sys.argv[1])
+stuck_starts = int(sys.argv[2])
+
+def build():
+    import rclpy
+    start = 1 if os.environ.get(lifecycle.RESTARTED_ENV) == "1" else 0
+    print("building", os.getpid(), start, flush=True)
+    if start < stuck_starts:
+        # stuck in C with the GIL released, as Fast DDS in regenerate_port: the stop
+        # signals go to another thread, so no Python handler runs here
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        ctypes.CDLL(None).sleep(30)
+    done = Future()
+    done.set_result("finished")
+    return [rclpy.create_node("stuck_probe")], done
+
+sys.exit(lifecycle.run_nodes("stuck_probe", build))
+"""
+
+
+def _stuck_at_start(tmp_path, ros_env, stuck_starts: int, stop_after: float | None = None):
+    import os
+    import signal
+
+    script = tmp_path / "stuck_probe.py"
+    script.write_text(_STUCK_AT_START)
+    proc = subprocess.Popen(
+        [sys.executable, str(script), "1.0", str(stuck_starts)],
+        env=ros_env.env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        first = proc.stdout.readline()
+        began = time.monotonic()
+        if stop_after is not None:
+            time.sleep(stop_after)
+            os.kill(proc.pid, signal.SIGINT)
+        rc = proc.wait(timeout=25)  # a stuck start lasts 30 s
+        return rc, time.monotonic() - began, first + proc.stdout.read(), proc.pid
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_a_process_stuck_creating_its_nodes_starts_again_once(tmp_path, ros_env):
+    """restart_if_stuck: creating the nodes blocked in C (the GIL released) for
+    START_STALL s starts the process again by an exec (same pid, one warning line),
+    and the new image runs normally."""
+    rc, took, out, pid = _stuck_at_start(tmp_path, ros_env, stuck_starts=1)
+    assert rc == 0, out
+    assert out.count("building") == 2, out
+    assert f"building {pid} 0" in out and f"building {pid} 1" in out, out
+    assert out.count("stuck_probe: warning: creating the nodes still runs after 1 s") == 1, out
+    assert took < 15, (took, out)
+    assert "Traceback" not in out, out
+
+
+def test_a_process_stuck_again_after_its_restart_ends_with_one_line(tmp_path, ros_env):
+    """A restarted process stuck again ends with status 1 and one error line (no
+    second restart)."""
+    rc, took, out, _ = _stuck_at_start(tmp_path, ros_env, stuck_starts=2)
+    assert rc == 1, out
+    assert out.count("building") == 2, out
+    assert out.count("stuck_probe: error: creating the nodes still runs after 1 s") == 1, out
+    assert took < 15, (took, out)
+    assert "Traceback" not in out, out
+
+
+def test_a_stop_while_stuck_creating_the_nodes_ends_without_a_restart(tmp_path, ros_env):
+    """A SIGINT while the main thread is stuck (its Python handler cannot run) ends
+    the process with status 0 at the stall's deadline instead of starting it again."""
+    rc, took, out, _ = _stuck_at_start(tmp_path, ros_env, stuck_starts=1, stop_after=0.3)
+    assert rc == 0, out
+    assert out.count("building") == 1, out
+    assert "stuck_probe: stopped while creating its nodes" in out, out
+    assert "warning" not in out and took < 5, (took, out)
+
+
+def test_the_restart_command_runs_the_same_script_or_the_entry_module(monkeypatch, tmp_path):
+    from formation_control.nodes.lifecycle import restart_command
+
+    script = tmp_path / "formation_robot"
+    script.write_text("")
+    monkeypatch.setattr(sys, "argv", [str(script), "--ros-args", "-p", "robot_id:=2"])
+    assert restart_command("robot") == [sys.executable, *sys.argv]
+    monkeypatch.setattr(sys, "argv", ["-c", "--ros-args"])
+    assert restart_command("robot") == [
+        sys.executable,
+        "-m",
+        "formation_control.nodes.entry",
+        "robot",
+        "--ros-args",
+    ]

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import faulthandler
 import gc
+import signal
 import sys
 
 from formation_control.contract.signals import STOP_SIGNALS, ignore_all, ignore_repeats
@@ -196,6 +197,107 @@ def release_ros(executor=None, nodes=(), status: int = 0, prog: str = "") -> Non
         faulthandler.cancel_dump_traceback_later()
 
 
+#: s: creating the nodes (the DDS participant, its endpoints) still running then is stuck
+START_STALL = 20.0
+#: set in the environment of a process that :func:`restart_if_stuck` started again
+RESTARTED_ENV = "FORMATION_CONTROL_RESTARTED"
+
+
+def restart_command(module: str) -> list[str]:
+    """The command line that starts this executable again with the same arguments:
+    its script (``sys.argv[0]``, the installed entry point) under this interpreter,
+    or ``python -m formation_control.nodes.entry <module>`` where there is none."""
+    import os
+
+    if sys.argv and os.path.isfile(sys.argv[0]):
+        return [sys.executable, *sys.argv]
+    return [sys.executable, "-m", "formation_control.nodes.entry", module, *sys.argv[1:]]
+
+
+def restart_if_stuck(after: float, command: list[str], prog: str):
+    """If the process has not called the returned function ``after`` s from now,
+    start it again with ``command`` (an exec: the same pid, log files and process
+    group), once; if it was started that way already, print one line and end it
+    with status 1.  A stop signal received meanwhile ends it with status 0 instead
+    (the main thread, stuck in C, cannot run the handler).  Returns the disarming
+    function (call it from the thread that armed it).
+
+    For the creation of the nodes: Fast DDS can block it for good when a writer,
+    remaking a shared-memory port whose listener failed the health check, waits on
+    a mutex in that port's segment (``regenerate_port``; docs/performance.md,
+    2026-12-23 tenth sitting): the process never gets past ``Node()``, and says
+    nothing.  That wait releases the GIL, so a Python thread can act; a new process
+    image has a new participant.
+    """
+    import os
+    import threading
+
+    lock = threading.Lock()
+    armed = [True]
+    # the C-level handler writes each caught signal's number here, even while the
+    # main thread cannot run the Python handler
+    r, w = os.pipe()
+    os.set_blocking(r, False)
+    os.set_blocking(w, False)
+    try:
+        previous = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    except ValueError:  # not the main thread: no signal reaches this one's handlers
+        previous = None
+
+    def stop_received() -> bool:
+        try:
+            caught = os.read(r, 512)
+        except BlockingIOError:
+            return False
+        return any(signum in STOP_SIGNALS for signum in caught)
+
+    def fire() -> None:
+        with lock:
+            if not armed[0]:
+                return
+            if stop_received():
+                print(
+                    f"{prog}: stopped while creating its nodes, which Fast DDS still blocks "
+                    f"after {after:g} s",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                os._exit(0)
+            if os.environ.get(RESTARTED_ENV) == "1":
+                print(
+                    f"{prog}: error: creating the nodes still runs after {after:g} s, "
+                    "also after a restart (Fast DDS's shared-memory transport is stuck)",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                os._exit(1)
+            print(
+                f"{prog}: warning: creating the nodes still runs after {after:g} s "
+                "(Fast DDS's shared-memory transport is stuck); starting the process again",
+                file=sys.stderr,
+                flush=True,
+            )
+            sys.stdout.flush()
+            os.execve(command[0], command, {**os.environ, RESTARTED_ENV: "1"})
+
+    timer = threading.Timer(after, fire)
+    timer.daemon = True
+    timer.start()
+
+    def disarm() -> None:
+        with lock:
+            if not armed[0]:
+                return
+            armed[0] = False
+        timer.cancel()
+        if previous is not None:
+            signal.set_wakeup_fd(previous)
+        os.close(r)
+        os.close(w)
+
+    return disarm
+
+
 SPIN_SLICE = 0.1  # s: the Python signal handler runs between slices at the latest
 
 
@@ -236,7 +338,12 @@ def run_nodes(prog: str, build, args=None) -> int:
         try:
             stop.install()  # before rclpy.init: from then on the process holds a participant
             rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-            nodes, done = build()
+            module = prog.removeprefix("formation_")
+            started = restart_if_stuck(START_STALL, restart_command(module), prog)
+            try:
+                nodes, done = build()
+            finally:
+                started()
             settle_heap()
             executor = make_executor()
             for n in nodes:
