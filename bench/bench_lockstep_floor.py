@@ -48,6 +48,20 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
+#: the start of every child: once ``matched()`` (or after 30 s) and a settling
+#: second, it says READY and waits for the parent's go on stdin
+HANDSHAKE = r"""
+import sys, time
+def handshake(ex, matched):
+    t0 = time.monotonic()
+    while not matched() and time.monotonic() - t0 < 30:
+        ex.spin_once(timeout_sec=0.01)
+    time.sleep(1.0)
+    for _ in range(50): ex.spin_once(timeout_sec=0.005)
+    print("READY", flush=True)
+    sys.stdin.readline()
+"""
+
 CHILD = r"""
 import os, struct, sys, time
 from formation_control.nodes.common import use_fastdds_profile
@@ -145,13 +159,7 @@ ex = EventsExecutor(); ex.add_node(node)
 need = [(pub_odom, len(readers_of_mine))] + [(p, 1) for p in pub_edge.values()]
 if pub_progress is not None:
     need.append((pub_progress, 1))
-t0 = time.monotonic()
-while not all(p.get_subscription_count() >= n for p, n in need) and time.monotonic() - t0 < 30:
-    ex.spin_once(timeout_sec=0.01)
-time.sleep(1.0)
-for _ in range(50): ex.spin_once(timeout_sec=0.005)
-print("READY", flush=True)
-sys.stdin.readline()
+handshake(ex, lambda: all(p.get_subscription_count() >= n for p, n in need))
 t0 = time.perf_counter(); c0 = time.process_time()
 pub_odom.publish(msg(0))
 while not done[0]:
@@ -200,13 +208,7 @@ def on_progress(m):
     ahead()
 node.create_subscription(UInt32, "/floor/progress", on_progress, qos)
 ex = EventsExecutor(); ex.add_node(node)
-t0 = time.monotonic()
-while not all(p.get_subscription_count() >= 1 for p in pubs) and time.monotonic() - t0 < 30:
-    ex.spin_once(timeout_sec=0.01)
-time.sleep(1.0)
-for _ in range(50): ex.spin_once(timeout_sec=0.005)
-print("READY", flush=True)
-sys.stdin.readline()
+handshake(ex, lambda: all(p.get_subscription_count() >= 1 for p in pubs))
 c0 = time.process_time()
 ahead()
 while state["next"] <= K:
@@ -243,13 +245,7 @@ def got(b):
     count[0] += 1
 subs = [node.create_subscription(t, name, got, qos, raw=True) for t, name in topics]
 ex = EventsExecutor(); ex.add_node(node)
-t0 = time.monotonic()
-while not all(s.get_publisher_count() for s in subs) and time.monotonic() - t0 < 30:
-    ex.spin_once(timeout_sec=0.01)
-time.sleep(1.0)
-for _ in range(50): ex.spin_once(timeout_sec=0.005)
-print("READY", flush=True)
-sys.stdin.readline()
+handshake(ex, lambda: all(s.get_publisher_count() for s in subs))
 c0 = time.process_time()
 expected = len(topics) * (K + 1)
 while count[0] < expected:
@@ -299,7 +295,7 @@ def main(argv=None) -> int:
             [
                 sys.executable,
                 "-c",
-                CHILD,
+                HANDSHAKE + CHILD,
                 args.scenario,
                 str(i),
                 str(args.steps),
@@ -319,7 +315,7 @@ def main(argv=None) -> int:
         exo_args = [str(sc.n_robots), str(args.steps), "200", out("exosystem")]
         kids.append(
             subprocess.Popen(
-                [sys.executable, "-c", EXOSYSTEM, *exo_args],
+                [sys.executable, "-c", HANDSHAKE + EXOSYSTEM, *exo_args],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 text=True,
@@ -333,7 +329,7 @@ def main(argv=None) -> int:
                 [
                     sys.executable,
                     "-c",
-                    LISTENER,
+                    HANDSHAKE + LISTENER,
                     args.scenario,
                     str(args.steps),
                     "1" if args.exosystem else "0",
