@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import faulthandler
 import gc
+import os
 import signal
 import sys
+import threading
 
 from formation_control.contract.signals import STOP_SIGNALS, ignore_all, ignore_repeats
 
@@ -207,8 +209,6 @@ def restart_command(module: str) -> list[str]:
     """The command line that starts this executable again with the same arguments:
     its script (``sys.argv[0]``, the installed entry point) under this interpreter,
     or ``python -m formation_control.nodes.entry <module>`` where there is none."""
-    import os
-
     if sys.argv and os.path.isfile(sys.argv[0]):
         return [sys.executable, *sys.argv]
     return [sys.executable, "-m", "formation_control.nodes.entry", module, *sys.argv[1:]]
@@ -229,9 +229,6 @@ def restart_if_stuck(after: float, command: list[str], prog: str):
     nothing.  That wait releases the GIL, so a Python thread can act; a new process
     image has a new participant.
     """
-    import os
-    import threading
-
     lock = threading.Lock()
     armed = [True]
     # the C-level handler writes each caught signal's number here, even while the
