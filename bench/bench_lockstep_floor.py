@@ -48,10 +48,18 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
-#: the start of every child: once ``matched()`` (or after 30 s) and a settling
-#: second, it says READY and waits for the parent's go on stdin
+#: what every child shares: ``handshake`` (once ``matched()``, or after 30 s, and a
+#: settling second, it says READY and waits for the parent's go on stdin),
+#: ``stamped`` (a serialized message with step k's stamp) and ``record`` (the
+#: ``--write`` file's record: a 16-byte header and the CDR bytes)
 HANDSHAKE = r"""
-import sys, time
+import struct, sys, time
+def stamped(template, k):
+    b = bytearray(template); struct.pack_into("<iI", b, 4, k // 1000, (k % 1000) * 1000000)
+    return bytes(b)
+_header = struct.Struct("<HxxIQ")
+def record(out, topic, b, k):
+    out.write(_header.pack(topic, len(b), k)); out.write(b)
 def handshake(ex, matched):
     t0 = time.monotonic()
     while not matched() and time.monotonic() - t0 < 30:
@@ -99,15 +107,13 @@ qos = QoSProfile(
 )
 template = bytearray(serialize_message(Odometry()))
 def msg(k):
-    b = bytearray(template); struct.pack_into("<iI", b, 4, k // 1000, (k % 1000) * 1000000)
-    return bytes(b)
+    return stamped(template, k)
 def step_of(b):
     s, n = struct.unpack_from("<iI", b, 4); return s * 1000 + n // 1000000
-header = struct.Struct("<HxxIQ")
 def publish(pub, topic, b, k):
     pub.publish(b)
     if out is not None:
-        out.write(header.pack(topic, len(b), k)); out.write(b)
+        record(out, topic, b, k)
 pub_odom = node.create_publisher(Odometry, f"/floor/odom_{i}", qos)
 pub_edge = {l: node.create_publisher(Odometry, f"/floor/edge_{l}", qos) for l, _ in owned}
 pub_progress = node.create_publisher(UInt32, "/floor/progress", qos) if exo and i == 0 else None
@@ -171,7 +177,7 @@ time.sleep(1.0)
 """
 
 EXOSYSTEM = r"""
-import struct, sys, time
+import sys, time
 from formation_control.nodes.common import use_fastdds_profile
 use_fastdds_profile()
 import rclpy
@@ -188,20 +194,18 @@ node = rclpy.create_node("floor_exosystem")
 qos = QoSProfile(
     depth=1000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE
 )
-template = bytearray(serialize_message(WrenchStamped()))
-header = struct.Struct("<HxxIQ")
+template = serialize_message(WrenchStamped())
 pubs = [node.create_publisher(WrenchStamped, f"/floor/wrench_{i}", qos) for i in range(n)]
 state = {"next": 0, "robot": 0}
 def ahead():
     last = min(K, state["robot"] + window)
     while state["next"] <= last:
         k = state["next"]
-        b = bytearray(template); struct.pack_into("<iI", b, 4, k // 1000, (k % 1000) * 1000000)
-        b = bytes(b)
+        b = stamped(template, k)
         for i, p in enumerate(pubs):
             p.publish(b)
             if out is not None:
-                out.write(header.pack(200 + i, len(b), k)); out.write(b)
+                record(out, 200 + i, b, k)
         state["next"] = k + 1
 def on_progress(m):
     state["robot"] = m.data
