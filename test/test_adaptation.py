@@ -5,11 +5,13 @@ same seed gives the same document, and the YAML it writes loads back to it; a
 draw whose loop without adaptation is unstable (it diverges in the mismatch
 phase, before the switch) is rejected.
 ``Gamma`` absent means ``auto``; the frozen gain is symmetric positive definite.
-On the regression seeds with one harmonic the continuous closed loop recovers as
-the issue asks (below 1 % of the 21.9 s error within 10 s of the switch, 10³
-below it at 40 s, no growth after 30 s) and the 1 kHz sampled loop returns to
-within twice its pre-mismatch floor.  (Multi-harmonic fleets do not meet the
-continuous criteria yet: docs/reproduction.md, "Adaptation on generated scenarios".)
+The composite law's prediction error is the regression error of (28): with the
+true parameters it is ``W ξ̃`` up to terms that decay.  On the regression seeds
+(one to three harmonics, including k = 3 fleets the gradient alone left at
+15-18 s or never) the continuous closed loop recovers as the issue asks (below
+1 % of the 21.9 s error within 10 s of the switch, 10³ below it at 40 s, no
+growth after 30 s) and the 1 kHz sampled loop returns to within twice its
+pre-mismatch floor, with its information never below the frozen one.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 import pytest
 import yaml
 
+from formation_control.core.controller import Controller
 from formation_control.core.generator import (
     GRAPH_KINDS,
     GROWTH_LIMIT,
@@ -28,7 +31,7 @@ from formation_control.core.generator import (
     generate_scenario,
     scenario_yaml,
 )
-from formation_control.core.group import RobotGroup
+from formation_control.core.group import RobotGroup, group_robots
 from formation_control.core.scenario import ScenarioError, parse_scenario
 from formation_control.core.simulation import fleet_norms, simulate
 
@@ -179,7 +182,60 @@ def test_rate_is_capped_by_the_lowest_nominal_frequency():
     np.testing.assert_allclose(g2[np.ix_(a, a)], 2.0 * g1[np.ix_(a, a)], rtol=1e-12)
 
 
-@pytest.mark.parametrize("seed", [11, 25, 27, 19, 23])  # k = 1, 1, 1, 2, 3
+def test_prediction_error_is_the_regression_error_of_the_closed_loop(monkeypatch):
+    """``e = W ξ̂ - y`` equals ``W (ξ̂ - ξ)`` for the true (mismatched) ξ once the
+    filters and ``η̂`` have settled: between the mismatch (15 s) and the switch (22 s),
+    where ``ξ̂ = 0``, in continuous time.  A wrong sign or term in ``W`` or ``y``
+    (core/composite.py) leaves a residual of the size of ``W ξ̃`` itself."""
+    sc = parse_scenario(generate_scenario(11))
+    (g,) = group_robots(sc)
+    xi_true = g.true_parameters(True)
+    seen = []
+    derivative = Controller.derivative
+
+    def spy(self, state, out, adaptation):
+        W, e = self._prediction(state, out)
+        xt = state.xi_hat - xi_true
+        seen.append((np.abs(e - np.add.reduce(W * xt[:, :, None], axis=1)), np.abs(e)))
+        return derivative(self, state, out, adaptation)
+
+    monkeypatch.setattr(Controller, "derivative", spy)
+    simulate(sc, time="continuous", duration=21.0)
+    n = len(seen)
+    resid = np.array([r for r, _ in seen[-n // 8 :]])  # the last ~1/8 of the calls (≈ 18.4-21 s)
+    size = np.array([a for _, a in seen[-n // 8 :]])
+    assert size.max() > 1e-3  # there is something to predict
+    assert resid.max() < 1e-3 * size.max()
+
+
+def test_sampled_information_stays_above_the_frozen_one(monkeypatch):
+    """``Λ ⪰ Λ₀`` (docs/derivation.md, "Composite adaptation"): the gain never exceeds
+    the frozen one, along the 1 kHz steps of a k = 3 fleet after the switch (a
+    shortened schedule)."""
+    doc = generate_scenario(23)
+    doc["schedule"].update(mismatch_time=1.0, adaptation_time=2.0, duration=4.0)
+    sc = parse_scenario(doc)
+    margins, growth = [], []
+    update = Controller.update
+
+    def spy(self, state, out, h, adaptation):
+        new = update(self, state, out, h, adaptation)
+        if new.info is not None:
+            d = np.linalg.eigvalsh(new.info - new.info0)  # (n, p), ascending
+            size = np.abs(new.info0).max(axis=(1, 2))
+            margins.append((d[:, 0] / size).min())
+            growth.append((d[:, -1] / size).min())
+        return new
+
+    monkeypatch.setattr(Controller, "update", spy)
+    res = simulate(sc, time="sampled", rate=1000.0)
+    assert len(margins) == 2000
+    assert min(margins) > -1e-12  # round-off of Λ₀'s own size
+    assert growth[-1] > 1e-6  # and every robot's information did grow
+    assert np.all(np.isfinite(res.q))
+
+
+@pytest.mark.parametrize("seed", [11, 25, 27, 19, 23, 14])  # k = 1, 1, 1, 2, 3, 3
 def test_auto_recovers_continuous(seed):
     sc = parse_scenario(generate_scenario(seed))
     t, e, at, peak = _figures(sc, "continuous")
@@ -191,8 +247,9 @@ def test_auto_recovers_continuous(seed):
     assert peak(35.0, 40.0) <= max(2.0 * peak(30.0, 35.0), 1e-12)
 
 
-def test_auto_recovers_sampled_1khz():
-    sc = parse_scenario(generate_scenario(11))
+@pytest.mark.parametrize("seed", [11, 0])  # k = 1; k = 3, which the gradient alone left at 0.5x
+def test_auto_recovers_sampled_1khz(seed):
+    sc = parse_scenario(generate_scenario(seed))
     t, e, at, peak = _figures(sc, "sampled")
     assert np.all(np.isfinite(e))
     assert peak(39.0, 40.0) <= 2.0 * peak(13.9, 14.9)

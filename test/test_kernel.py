@@ -58,10 +58,24 @@ def _random_inputs(rng, n, m, p, auto=False):
     extra = {}
     if auto:
         A = rng.normal(size=(n, m, m)) * scale[:, :, None]
+        # half of the draws with the gain already frozen: the composite law's step
+        # from a running information Λ ⪰ Λ₀ (core/composite.py), the others freeze it now
+        gain = info = info0 = None
+        if rng.integers(2):
+            B = rng.normal(size=(n, p, p)) * 10.0 ** rng.uniform(-2, 3, size=(n, 1, 1))
+            info0 = B @ np.swapaxes(B, 1, 2) + 1e-2 * np.eye(p)
+            gain = np.linalg.inv(info0)
+            C = rng.normal(size=(n, p, p))
+            info = info0 + C @ np.swapaxes(C, 1, 2)
         extra = dict(
             S=A @ np.swapaxes(A, 1, 2) + 1e-3 * np.eye(m),
             g=10.0 ** rng.uniform(-8, 2, size=(n, p)),
-            gain=None,
+            gain=gain,
+            rho_f=rng.normal(size=(n, p, 2)) * scale[:, :, None],
+            Z_f=rng.normal(size=(n, 2)) * scale,
+            y_f=rng.normal(size=(n, 2)) * scale,
+            info=info,
+            info0=info0,
         )
     return dict(
         nu=rng.normal(size=(n, 2)) * scale,
@@ -88,6 +102,11 @@ def _kstate(state, a):
         row(state.S),
         row(state.g),
         row(state.gain),
+        row(state.rho_f),
+        row(state.Z_f),
+        row(state.y_f),
+        row(state.info),
+        row(state.info0),
     )
 
 
@@ -119,8 +138,12 @@ def test_controller_output_and_update_bitwise(fleet):
                         assert np.array_equal(kn.S, new.S[a])
                         assert np.array_equal(kn.g, new.g[a])
                         assert (kn.gain is None) == (new.gain is None)
+                        for f in ("rho_f", "Z_f", "y_f"):
+                            assert np.array_equal(getattr(kn, f), getattr(new, f)[a])
                         if adaptation:
                             assert np.array_equal(kn.gain, new.gain[a])
+                            assert np.array_equal(kn.info, new.info[a])
+                            assert np.array_equal(kn.info0, new.info0[a])
 
 
 def test_plant_step_and_front_point_bitwise(fleet):

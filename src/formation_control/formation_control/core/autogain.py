@@ -41,6 +41,11 @@ class AutoGain:
     eps: float = 1e-10  # relative regularization of the a-block Gram
     c_b: float = 0.1  # 1/s: b-block rate relative to its energy at the switch
     mu: float = 2.0  # 1/s: forgetting rate of S and g
+    # composite adaptation (core/composite.py) from the freeze on
+    kappa_pe: float = 100.0  # weight of the prediction-error term, in the K_Z⁻¹ metric
+    lambda_f: float = 20.0  # 1/s: bandwidth of the regressor filter F = λ_f/(s + λ_f)
+    forget: float = 1.0  # 1/s: rate at which the information Γ⁻¹ relaxes to the frozen one
+    rate_pe: float = 50.0  # 1/s: bound of the prediction-error term's instantaneous rate
 
     @staticmethod
     def build(Ca, Cb, cF, K_Z, T0, frequencies=()) -> AutoGain:
@@ -77,9 +82,37 @@ class AutoGain:
         Both the batched code and :class:`~.kernel.RobotKernel` call this, so the
         frozen gain is the same bits in every mode.
         """
+        G, reg = self._gram(S)
+        Ginv = _spd_inverse(G)
         a, b = self.a_cols, self.b_cols
-        pa, m = len(a), len(S)
-        p = len(a) + len(b)
+        out = [[0.0] * (len(a) + len(b)) for _ in range(len(a) + len(b))]
+        scale = self.rate
+        for x, j in enumerate(a):
+            for y, k in enumerate(a):
+                out[j][k] = scale * (0.5 * (Ginv[x][y] + Ginv[y][x]))
+        for j in b:
+            # g_j = 0 only if column j was never excited; fall back to the a-block scale
+            out[j][j] = self.c_b / (g[j] if g[j] > 0.0 else reg)
+        return out
+
+    def information(self, S, g) -> list[list[float]]:
+        """``Γ⁻¹`` of :meth:`gain` without inverting it: ``(G + ε tr(G)/p_a I) / r`` and
+        ``g_j / c_b``; the level to which the composite law's information relaxes
+        (:mod:`.composite`)."""
+        G, reg = self._gram(S)
+        a, b = self.a_cols, self.b_cols
+        out = [[0.0] * (len(a) + len(b)) for _ in range(len(a) + len(b))]
+        scale = self.rate
+        for x, j in enumerate(a):
+            for y, k in enumerate(a):
+                out[j][k] = (0.5 * (G[x][y] + G[y][x])) / scale
+        for j in b:
+            out[j][j] = (g[j] if g[j] > 0.0 else reg) / self.c_b
+        return out
+
+    def _gram(self, S) -> tuple[list[list[float]], float]:
+        """The regularized a-block Gram ``G + ε tr(G)/p_a I`` and ``ε tr(G)/p_a``."""
+        pa, m = len(self.a_cols), len(S)
         G = []
         for j in range(pa):
             row = []
@@ -94,16 +127,7 @@ class AutoGain:
         reg = self.eps * sum(G[j][j] for j in range(pa)) / pa
         for j in range(pa):
             G[j][j] = G[j][j] + reg
-        Ginv = _spd_inverse(G)
-        out = [[0.0] * p for _ in range(p)]
-        scale = self.rate
-        for x, j in enumerate(a):
-            for y, k in enumerate(a):
-                out[j][k] = scale * (0.5 * (Ginv[x][y] + Ginv[y][x]))
-        for j in b:
-            # g_j = 0 only if column j was never excited; fall back to the a-block scale
-            out[j][j] = self.c_b / (g[j] if g[j] > 0.0 else reg)
-        return out
+        return G, reg
 
 
 def _spd_inverse(A: list[list[float]]) -> list[list[float]]:

@@ -17,9 +17,12 @@ evaluates, for all of them at once,
 
 With ``Gamma: auto`` (:class:`AutoGain`, docs/derivation.md "Γ auto") each robot
 also keeps, from its own regressor, the running means ``S = E_μ[a aᵀ]`` and
-``g_j = E_μ[ρ_jᵀ K_Z⁻¹ ρ_j]`` (forgetting rate ``μ``), and its ``Γ`` is computed
-from them at the first instant adaptation is on and then held constant, so the
-Lyapunov function (29) of the paper applies unchanged from that instant on.
+``g_j = E_μ[ρ_jᵀ K_Z⁻¹ ρ_j]`` (forgetting rate ``μ``); its ``Γ`` is computed
+from them at the first instant adaptation is on, and from there the update is
+the composite law of :mod:`.composite` (docs/derivation.md "Composite
+adaptation"): (23)'s gradient plus a least-squares term on a filtered form of
+(28), with the information ``Λ = Γ⁻¹`` growing from the frozen one, under which
+the paper's (29) with ``Λ`` for ``Γ⁻¹`` still decreases.
 
 Robot ``i``'s inputs are its own ``ν_i``, ``φ_i`` and the relative positions
 and velocities of its incident edges (through ``s_i``, ``ṡ_i``), nothing else.
@@ -34,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import composite
 from .autogain import AutoGain
 from .linalg import expm
 
@@ -168,8 +172,12 @@ class ControllerState:
     """Dynamic states of the controller of a group: ``η, ζ (n, m)``, ``ξ̂ (n, p)``.
 
     With ``Gamma: auto`` also ``S (n, m, m)`` (running mean of ``a aᵀ``),
-    ``g (n, p)`` (running mean of ``ρ_jᵀ K_Z⁻¹ ρ_j``) and, once adaptation has
-    been switched on, the frozen gain ``gain (n, p, p)``; all ``None`` otherwise.
+    ``g (n, p)`` (running mean of ``ρ_jᵀ K_Z⁻¹ ρ_j``), the filtered signals of the
+    composite law ``rho_f (n, p, 2)`` (``F[ρ]ᵀ``), ``Z_f (n, 2)``, ``y_f (n, 2)``
+    (``F[ρ ξ̂]``) and, once adaptation has been switched on, the frozen gain
+    ``gain (n, p, p)``, its inverse ``info0`` (``Λ₀``, computed without inverting)
+    and the running information ``info (n, p, p)`` (``Λ``, the inverse gain) of the
+    composite law (:mod:`.composite`); all ``None`` otherwise.
     """
 
     eta: np.ndarray
@@ -178,6 +186,11 @@ class ControllerState:
     S: np.ndarray | None = None
     g: np.ndarray | None = None
     gain: np.ndarray | None = None
+    rho_f: np.ndarray | None = None
+    Z_f: np.ndarray | None = None
+    y_f: np.ndarray | None = None
+    info: np.ndarray | None = None
+    info0: np.ndarray | None = None
 
     def copy(self) -> ControllerState:
         def cp(x):
@@ -190,6 +203,11 @@ class ControllerState:
             cp(self.S),
             cp(self.g),
             cp(self.gain),
+            cp(self.rho_f),
+            cp(self.Z_f),
+            cp(self.y_f),
+            cp(self.info),
+            cp(self.info0),
         )
 
 
@@ -206,6 +224,7 @@ class ControlOutput:
     zeta_input: np.ndarray  # P₁(V̇, Z)
     a: np.ndarray | None = None  # N M⁰ Z - η (n, m), kept for Gamma auto
     energy: np.ndarray | None = None  # ρ_jᵀ K_Z⁻¹ ρ_j (n, p), Gamma auto only
+    rho_xi: np.ndarray | None = None  # ρ ξ̂ (n, 2), Gamma auto only
 
 
 class Controller:
@@ -245,6 +264,11 @@ class Controller:
             self._Kinv = np.array([ag.Kinv for ag in self.auto])[:, None, :]
             self._S0 = np.stack([ag.S0 for ag in self.auto])
             self._mu = np.array([ag.mu for ag in self.auto])
+            self._Kz_inv = np.linalg.inv(np.asarray(K_Z, float))
+            self._kappa_pe = np.array([ag.kappa_pe for ag in self.auto])
+            self._lam_f = np.array([ag.lambda_f for ag in self.auto])
+            self._forget = np.array([ag.forget for ag in self.auto])
+            self._rate_pe = np.array([ag.rate_pe for ag in self.auto])
         else:
             self.Gamma = np.asarray(Gamma, float)
         self.m1 = np.stack((np.ones(n), self.kappa), axis=1)  # M¹(s) = s * m1
@@ -287,6 +311,7 @@ class Controller:
         )
         self._disc: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._disc_t: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._alpha: dict[float, np.ndarray] = {}
 
     # ------------------------------------------------------------------ state
     def initial_state(self, eta=None, zeta=None, xi_hat=None) -> ControllerState:
@@ -301,6 +326,9 @@ class Controller:
             # the prior of S; g starts at zero (its first samples set the scale)
             S=self._S0.copy() if auto else None,
             g=np.zeros((self.n, self.p)) if auto else None,
+            rho_f=np.zeros((self.n, self.p, 2)) if auto else None,
+            Z_f=np.zeros((self.n, 2)) if auto else None,
+            y_f=np.zeros((self.n, 2)) if auto else None,
         )
 
     # ----------------------------------------------------------------- output
@@ -320,7 +348,8 @@ class Controller:
         ab = _matvec(op.Wabt, np.concatenate((a, b), axis=1))
         # ρ = Cₐ a + C_b b + c_F F₁ with F₁ = -M¹(V̇), computed as ρᵀ (n, p, 2)
         rho_t = ab[:, L.rho].reshape(n, p, 2) - op.cF[:, :, None] * (Vdot * self.m1)[:, None, :]
-        ubar = -ab[:, L.R0_a] - WZ[:, L.KZ_Z] - _matvec(rho_t, state.xi_hat)
+        rho_xi = _matvec(rho_t, state.xi_hat)
+        ubar = -ab[:, L.R0_a] - WZ[:, L.KZ_Z] - rho_xi
         u = ubar + self.M0 * Vdot
         inputs = _matvec(op.Wint, np.concatenate((ubar, Vdot), axis=1))
         eta_input = inputs[:, L.N_ubar] - WZ[:, L.HNM0_Z]
@@ -331,19 +360,48 @@ class Controller:
         r0, r1 = rho_t[:, :, 0], rho_t[:, :, 1]
         k = self._Kinv
         energy = (k[:, :, 0] * r0) * r0 + (k[:, :, 1] * r0) * r1 + (k[:, :, 2] * r1) * r1
-        return ControlOutput(u, ubar, Z, Vdot, rho, eta_input, zeta_input, a, energy)
+        return ControlOutput(u, ubar, Z, Vdot, rho, eta_input, zeta_input, a, energy, rho_xi)
 
     # ----------------------------------------------------------- Gamma auto
     def frozen(self, state: ControllerState) -> ControllerState:
-        """``state`` with its gain fixed from ``S``, ``g`` (:meth:`AutoGain.gain`), once."""
+        """``state`` with its gain fixed from ``S``, ``g`` (:meth:`AutoGain.gain`), once;
+        the composite law's information starts at its inverse (``info = info0 = Λ₀``)."""
         if self.auto is None or state.gain is not None:
             return state
         gain = np.array(
             [ag.gain(state.S[i].tolist(), state.g[i].tolist()) for i, ag in enumerate(self.auto)]
         )
+        info0 = np.array(
+            [
+                ag.information(state.S[i].tolist(), state.g[i].tolist())
+                for i, ag in enumerate(self.auto)
+            ]
+        )
         new = state.copy()
-        new.gain = gain
+        new.gain, new.info0 = gain, info0
+        new.info = info0.copy()
         return new
+
+    def filter_alpha(self, h: float) -> np.ndarray:
+        """``α = 1 - e^{-λ_f h}`` ``(n,)``: one sample of the composite law's filters."""
+        if h not in self._alpha:
+            self._alpha[h] = -np.expm1(-self._lam_f * h)
+        return self._alpha[h]
+
+    def _prediction(self, state: ControllerState, out: ControlOutput):
+        """``W``, ``e`` of the composite law from the filters' state (:mod:`.composite`)."""
+        return composite.prediction_error(
+            state.xi_hat,
+            state.rho_f,
+            out.Z,
+            state.Z_f,
+            state.y_f,
+            self.M0,
+            self.m1,
+            self.operators.cF,
+            self.K_Z,
+            self._lam_f,
+        )
 
     def _gain_t(self, state: ControllerState) -> np.ndarray:
         if self.auto is None:
@@ -362,18 +420,44 @@ class Controller:
     def derivative(
         self, state: ControllerState, out: ControlOutput, adaptation: bool
     ) -> ControllerState:
-        """Continuous-time right-hand side of (23)."""
+        """Continuous-time right-hand side of (23) (with ``Gamma: auto``: of the composite law)."""
         Hx = self.H @ np.stack((state.eta, state.zeta), axis=2)
         eta_dot = Hx[:, :, 0] + out.eta_input
         zeta_dot = Hx[:, :, 1] + out.zeta_input
+        if self.auto is None:
+            if adaptation:
+                xi_dot = _matvec(self._gain_t(state), _gradient(out))
+            else:
+                xi_dot = np.zeros_like(state.xi_hat)
+            return ControllerState(eta_dot, zeta_dot, xi_dot)
         if adaptation:
-            xi_dot = _matvec(self._gain_t(state), _gradient(out))
+            W, e = self._prediction(state, out)
+            xi_dot, P_dot = composite.composite_rate(
+                state.xi_hat,
+                state.info,
+                state.info0,
+                W,
+                e,
+                _gradient(out),
+                self._Kz_inv,
+                self._kappa_pe,
+                self._forget,
+                self._rate_pe,
+            )
         else:
             xi_dot = np.zeros_like(state.xi_hat)
-        if self.auto is None:
-            return ControllerState(eta_dot, zeta_dot, xi_dot)
+            P_dot = None
         dS, dg = self._excitation_rate(state, out)
-        return ControllerState(eta_dot, zeta_dot, xi_dot, dS, dg)
+        rf, zf, yf = composite.filters_rate(
+            np.swapaxes(out.rho, 1, 2),
+            out.Z,
+            out.rho_xi,
+            state.rho_f,
+            state.Z_f,
+            state.y_f,
+            self._lam_f,
+        )
+        return ControllerState(eta_dot, zeta_dot, xi_dot, dS, dg, None, rf, zf, yf, P_dot)
 
     def discretization(self, h: float) -> tuple[np.ndarray, np.ndarray]:
         """ZOH-exact ``(Ad, Bd)`` with ``Ad = e^{Hh}``, ``Bd = ∫₀ʰ e^{Hs} ds``."""
@@ -405,20 +489,60 @@ class Controller:
         ``η`` and ``ζ`` use the exact zero-order-hold discretization of their
         linear dynamics with the inputs held over the sample; ``ξ̂`` an explicit
         Euler step of ``ξ̂̇ = Γ ρᵀ Z`` (only while adaptation is on).  With
-        ``Gamma: auto`` the gain is frozen at the first sample with adaptation on,
-        and ``S``, ``g`` advance by explicit Euler steps of their running means
-        (after the gain has been taken from them).
+        ``Gamma: auto`` the gain is frozen at the first sample with adaptation on
+        and ``ξ̂``, ``Λ`` then take :func:`.composite.composite_step`; ``S``, ``g``
+        advance by explicit Euler steps of their running means (after the gain has
+        been taken from them) and the composite law's filters exactly for inputs
+        held over the sample.
         """
         Adt, Bdt = self.discretization_transposed(h)
         eta = _matvec(Adt, state.eta) + _matvec(Bdt, out.eta_input)
         zeta = _matvec(Adt, state.zeta) + _matvec(Bdt, out.zeta_input)
+        if self.auto is None:
+            if adaptation:
+                xi_hat = state.xi_hat + h * _matvec(self._gain_t(state), _gradient(out))
+            else:
+                xi_hat = state.xi_hat
+            return ControllerState(eta, zeta, xi_hat)
+        info = state.info
         if adaptation:
-            if self.auto is not None:
-                state = self.frozen(state)
-            xi_hat = state.xi_hat + h * _matvec(self._gain_t(state), _gradient(out))
+            state = self.frozen(state)
+            W, e = self._prediction(state, out)
+            xi_hat, info = composite.composite_step(
+                state.xi_hat,
+                state.info,
+                state.info0,
+                W,
+                e,
+                _gradient(out),
+                self._Kz_inv,
+                h,
+                self._kappa_pe,
+                self._forget,
+                self._rate_pe,
+            )
         else:
             xi_hat = state.xi_hat
-        if self.auto is None:
-            return ControllerState(eta, zeta, xi_hat)
         dS, dg = self._excitation_rate(state, out)
-        return ControllerState(eta, zeta, xi_hat, state.S + h * dS, state.g + h * dg, state.gain)
+        rf, zf, yf = composite.filters_step(
+            np.swapaxes(out.rho, 1, 2),
+            out.Z,
+            out.rho_xi,
+            state.rho_f,
+            state.Z_f,
+            state.y_f,
+            self.filter_alpha(h),
+        )
+        return ControllerState(
+            eta,
+            zeta,
+            xi_hat,
+            state.S + h * dS,
+            state.g + h * dg,
+            state.gain,
+            rf,
+            zf,
+            yf,
+            info,
+            state.info0,
+        )

@@ -38,6 +38,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numpy as np
+
+from . import composite
+
 if TYPE_CHECKING:  # pragma: no cover
     from .group import RobotGroup
 
@@ -61,8 +65,9 @@ def _matvec(At: list[list[float]], x: Vec) -> list[float]:
 class KernelState:
     """Controller states of one robot: ``eta, zeta (m,)``, ``xi_hat (p,)`` as lists.
 
-    With ``Gamma: auto`` also ``S`` (m lists of m), ``g (p,)`` and, once frozen,
-    ``gain`` (p lists of p); ``None`` otherwise (``ControllerState``'s fields).
+    With ``Gamma: auto`` also ``S`` (m lists of m), ``g (p,)``, the composite law's
+    filters ``rho_f`` (p pairs), ``Z_f``, ``y_f`` (pairs) and, once frozen, ``gain``,
+    ``info`` and ``info0`` (p lists of p); ``None`` otherwise (``ControllerState``'s fields).
     """
 
     eta: list[float]
@@ -71,6 +76,11 @@ class KernelState:
     S: list[list[float]] | None = None
     g: list[float] | None = None
     gain: list[list[float]] | None = None
+    rho_f: list[list[float]] | None = None
+    Z_f: list[float] | None = None
+    y_f: list[float] | None = None
+    info: list[list[float]] | None = None
+    info0: list[list[float]] | None = None
 
 
 @dataclass
@@ -84,6 +94,7 @@ class KernelOutput:
     zeta_input: list[float]
     a: list[float] | None = None
     energy: list[float] | None = None
+    rho_xi: list[float] | None = None
 
 
 class RobotKernel:
@@ -129,6 +140,11 @@ class RobotKernel:
             row(state.S),
             row(state.g),
             row(state.gain),
+            row(state.rho_f),
+            row(state.Z_f),
+            row(state.y_f),
+            row(state.info),
+            row(state.info0),
         )
 
     # --------------------------------------------------------------------- plant
@@ -209,7 +225,7 @@ class RobotKernel:
             return KernelOutput(u, Z, rho_t, eta_input, zeta_input)
         k0, k1, k2 = ag.Kinv
         energy = [(k0 * r0) * r0 + (k1 * r0) * r1 + (k2 * r1) * r1 for r0, r1 in rho_t]
-        return KernelOutput(u, Z, rho_t, eta_input, zeta_input, a, energy)
+        return KernelOutput(u, Z, rho_t, eta_input, zeta_input, a, energy, rx)
 
     def update(
         self, state: KernelState, out: KernelOutput, h: float, adaptation: bool
@@ -219,23 +235,75 @@ class RobotKernel:
         eta = [x + y for x, y in zip(_matvec(Adt, state.eta), _matvec(Bdt, out.eta_input))]
         zeta = [x + y for x, y in zip(_matvec(Adt, state.zeta), _matvec(Bdt, out.zeta_input))]
         ag = self._auto
-        gain = None if ag is None else state.gain
+        Z0, Z1 = out.Z
+        if ag is None:
+            if adaptation:
+                grad = [r[0] * Z0 + r[1] * Z1 for r in out.rho_t]
+                step = _matvec(self._Gammat, grad)
+                xi_hat = [x + h * g for x, g in zip(state.xi_hat, step)]
+            else:
+                xi_hat = state.xi_hat
+            return KernelState(eta, zeta, xi_hat)
+        gain, info, info0 = state.gain, state.info, state.info0
         if adaptation:
-            if ag is not None and gain is None:
+            if gain is None:
                 gain = ag.gain(state.S, state.g)  # frozen from here on
-            Z0, Z1 = out.Z
-            grad = [r[0] * Z0 + r[1] * Z1 for r in out.rho_t]
-            step = _matvec(self._Gammat if ag is None else gain, grad)
-            xi_hat = [x + h * g for x, g in zip(state.xi_hat, step)]
+                info0 = ag.information(state.S, state.g)
+                info = info0
+            xi_hat, info = self._composite_step(state, out, info0, info, h)
         else:
             xi_hat = state.xi_hat
-        if ag is None:
-            return KernelState(eta, zeta, xi_hat)
         # running means (Controller._excitation_rate), one explicit Euler step
         mu, a = ag.mu, out.a
         S = [[s + h * (mu * (aq * ar - s)) for ar, s in zip(a, row)] for aq, row in zip(a, state.S)]
         g = [x + h * (mu * (e - x)) for e, x in zip(out.energy, state.g)]
-        return KernelState(eta, zeta, xi_hat, S, g, gain)
+        # the composite law's filters (composite.filters_step)
+        al = self._alpha(h)
+        rho_f = [
+            [f0 + al * (r0 - f0), f1 + al * (r1 - f1)]
+            for (r0, r1), (f0, f1) in zip(out.rho_t, state.rho_f)
+        ]
+        zf, yf, rx = state.Z_f, state.y_f, out.rho_xi
+        Z_f = [zf[0] + al * (Z0 - zf[0]), zf[1] + al * (Z1 - zf[1])]
+        y_f = [yf[0] + al * (rx[0] - yf[0]), yf[1] + al * (rx[1] - yf[1])]
+        return KernelState(eta, zeta, xi_hat, S, g, gain, rho_f, Z_f, y_f, info, info0)
+
+    def _composite_step(self, state: KernelState, out: KernelOutput, info0, info, h: float):
+        """:func:`~.composite.composite_step` on this robot's ``(1, …)`` arrays, the
+        group code's operations on the same numbers."""
+        c = self._controller
+        xi = np.array([state.xi_hat])
+        W, e = composite.prediction_error(
+            xi,
+            np.array([state.rho_f]),
+            np.array([out.Z]),
+            np.array([state.Z_f]),
+            np.array([state.y_f]),
+            c.M0[:1],
+            c.m1[:1],
+            c.operators.cF[:1],
+            c.K_Z[:1],
+            c._lam_f[:1],
+        )
+        Z0, Z1 = out.Z
+        grad = np.array([[r[0] * Z0 + r[1] * Z1 for r in out.rho_t]])
+        xi, Pn = composite.composite_step(
+            xi,
+            np.array([info]),
+            np.array([info0]),
+            W,
+            e,
+            grad,
+            c._Kz_inv[:1],
+            h,
+            c._kappa_pe[:1],
+            c._forget[:1],
+            c._rate_pe[:1],
+        )
+        return xi[0].tolist(), Pn[0].tolist()
+
+    def _alpha(self, h: float) -> float:
+        return float(self._controller.filter_alpha(h)[0])
 
     def _discretization(self, h: float) -> tuple[list, list]:
         if h not in self._disc:

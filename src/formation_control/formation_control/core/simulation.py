@@ -290,13 +290,15 @@ def simulate_continuous(
     groups = group_robots(scenario)
     n_rob = scenario.n_robots
     d_ac = np.array([r.d_ac for r in scenario.robots])
-    # state layout: q (N*3) | nu (N*2) | per group: w, eta, zeta, xi, S, g
-    # (n*m, n*m, n*m, n*p, and with Gamma auto n*m*m, n*p; else empty)
-    W = 6  # slots per group
+    # state layout: q (N*3) | nu (N*2) | per group: w, eta, zeta, xi, S, g, rho_f, Z_f,
+    # y_f, info (n*m, n*m, n*m, n*p, and with Gamma auto n*m*m, n*p, n*p*2, n*2, n*2, n*p*p;
+    # else empty); info (Λ) is zero until adaptation starts, then Λ₀ (the frozen gain's inverse)
+    W = 10  # slots per group
     sizes = [3 * n_rob, 2 * n_rob]
     for g in groups:
-        extra = [g.n * g.m * g.m, g.n * g.p] if g.auto else [0, 0]
-        sizes += [g.n * g.m, g.n * g.m, g.n * g.m, g.n * g.p] + extra
+        n, p = g.n, g.p
+        extra = [n * g.m * g.m, n * p, n * p * 2, n * 2, n * 2, n * p * p] if g.auto else [0] * 6
+        sizes += [n * g.m, n * g.m, n * g.m, n * p] + extra
     offs = np.concatenate([[0], np.cumsum(sizes)])
     sl = [slice(int(offs[i]), int(offs[i + 1])) for i in range(len(sizes))]
 
@@ -314,7 +316,11 @@ def simulate_continuous(
         if g.auto:
             y0[sl[base + 4]] = st.S.ravel()
             y0[sl[base + 5]] = st.g.ravel()
+            y0[sl[base + 6]] = st.rho_f.ravel()
+            y0[sl[base + 7]] = st.Z_f.ravel()
+            y0[sl[base + 8]] = st.y_f.ravel()
     gains: list[np.ndarray | None] = [None] * len(groups)  # frozen Gamma auto, per group
+    infos0: list[np.ndarray | None] = [None] * len(groups)  # and its inverse Λ₀
     y0[sl[0]] = q0.ravel()
     y0[sl[1]] = nu0.ravel()
 
@@ -324,20 +330,16 @@ def simulate_continuous(
         parts = []
         for j, g in enumerate(groups):
             b = 2 + W * j
-            auto = g.auto
-            parts.append(
-                (
-                    y[sl[b]].reshape(g.n, g.m),
-                    ControllerState(
-                        y[sl[b + 1]].reshape(g.n, g.m),
-                        y[sl[b + 2]].reshape(g.n, g.m),
-                        y[sl[b + 3]].reshape(g.n, g.p),
-                        y[sl[b + 4]].reshape(g.n, g.m, g.m) if auto else None,
-                        y[sl[b + 5]].reshape(g.n, g.p) if auto else None,
-                        gains[j],
-                    ),
-                )
+            n, m, p = g.n, g.m, g.p
+            st = ControllerState(
+                y[sl[b + 1]].reshape(n, m), y[sl[b + 2]].reshape(n, m), y[sl[b + 3]].reshape(n, p)
             )
+            if g.auto:
+                st.S, st.g = y[sl[b + 4]].reshape(n, m, m), y[sl[b + 5]].reshape(n, p)
+                st.gain, st.info0 = gains[j], infos0[j]
+                st.rho_f, st.Z_f = y[sl[b + 6]].reshape(n, p, 2), y[sl[b + 7]].reshape(n, 2)
+                st.y_f, st.info = y[sl[b + 8]].reshape(n, 2), y[sl[b + 9]].reshape(n, p, p)
+            parts.append((y[sl[b]].reshape(n, m), st))
         return q, nu, parts
 
     single = len(groups) == 1
@@ -389,6 +391,10 @@ def simulate_continuous(
                 if g.auto:
                     dy[sl[b + 4]] = der.S.ravel()
                     dy[sl[b + 5]] = der.g.ravel()
+                    dy[sl[b + 6]] = der.rho_f.ravel()
+                    dy[sl[b + 7]] = der.Z_f.ravel()
+                    dy[sl[b + 8]] = der.y_f.ravel()
+                    dy[sl[b + 9]] = 0.0 if der.info is None else der.info.ravel()
             if progress is not None:
                 progress(t)
             return dy
@@ -401,6 +407,10 @@ def simulate_continuous(
     t_log = np.arange(n_log + 1) / scenario.log_rate
     logs: dict[str, list] = {"t": [], "q": [], "nu": [], "u": [], "d": [], "xi": [], "f": []}
     y = y0
+    # absolute tolerances per state; entry (i, j) of the composite law's information Λ is
+    # judged against √(Λ₀ᵢᵢ Λ₀ⱼⱼ) of the frozen one (whose entries span up to 10¹⁴, and Λ
+    # only grows from it): atol alone there is what cost most of the steps
+    atol = np.full(y0.size, scenario.atol)
     t0 = _time.perf_counter()
     for a, b in zip(cuts[:-1], cuts[1:], strict=True):
         mism = a >= sch.mismatch_time
@@ -411,9 +421,15 @@ def simulate_continuous(
         if te.size == 0 or te[-1] < b - 1e-12:
             te = np.append(te, b)
         if adapt:  # Gamma auto: the gain is fixed from S, g when adaptation starts
+            y = y.copy()
             for j, (_, st) in enumerate(unpack(y)[2]):
                 if groups[j].auto and gains[j] is None:
-                    gains[j] = groups[j].controller.frozen(st).gain
+                    fz = groups[j].controller.frozen(st)
+                    gains[j], infos0[j] = fz.gain, fz.info0
+                    y[sl[2 + W * j + 9]] = infos0[j].ravel()  # the composite law's Λ = Λ₀
+                    diag = np.sqrt(np.diagonal(infos0[j], axis1=1, axis2=2))  # (n, p)
+                    scale = scenario.rtol * diag[:, :, None] * diag[:, None, :]
+                    atol[sl[2 + W * j + 9]] = np.maximum(scenario.atol, scale).ravel()
         sol = solve_ivp(
             rhs_factory(mism, adapt),
             (a, b),
@@ -421,7 +437,7 @@ def simulate_continuous(
             method=_METHOD,
             t_eval=te,
             rtol=scenario.rtol,
-            atol=scenario.atol,
+            atol=atol,
         )
         if not sol.success:
             raise RuntimeError(f"ODE solver failed on [{a}, {b}]: {sol.message}")
