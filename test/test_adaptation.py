@@ -7,11 +7,12 @@ phase, before the switch) is rejected.
 ``Gamma`` absent means ``auto``; the frozen gain is symmetric positive definite.
 The composite law's prediction error is the regression error of (28): with the
 true parameters it is ``W ξ̃`` up to terms that decay.  On the regression seeds
-(one to three harmonics, including k = 3 fleets the gradient alone left at
-15-18 s or never) the continuous closed loop recovers as the issue asks (below
+(one to three harmonics, including the k = 3 fleet of seed 14, which the gradient
+alone took 17.7 s on) the continuous closed loop recovers as the issue asks (below
 1 % of the 21.9 s error within 10 s of the switch, 10³ below it at 40 s, no
 growth after 30 s) and the 1 kHz sampled loop returns to within twice its
-pre-mismatch floor, with its information never below the frozen one.
+pre-mismatch floor (seed 0 too, which the gradient alone left at a tenth of its
+21.9 s error), with its information never below the frozen one.
 """
 
 from __future__ import annotations

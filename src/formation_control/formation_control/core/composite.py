@@ -17,12 +17,13 @@ gradient's (``Z → 0``) the same in the sampled loop too (docs/derivation.md).
 The estimate and its information ``Λ`` (``Γ⁻¹`` of (23); ``Λ₀ = Γ_auto⁻¹`` the frozen
 one) follow
 
-    ξ̂̇ = Λ⁻¹ (ρᵀ Z - κ Wᵀ K_Z⁻¹ e),
-    Λ̇  = κ Wᵀ K_Z⁻¹ W - λ (Λ - Λ₀),
+    ξ̂̇ = Λ⁻¹ (ρᵀ Z - κ n Wᵀ K_Z⁻¹ e),
+    Λ̇  = κ n Wᵀ K_Z⁻¹ W - λ (Λ - Λ₀),     n = 1 / (1 + κ tr(K_Z⁻¹ W Λ⁻¹ Wᵀ) / λ_s),
 
 and ``V = ε η̂ᵀQη̂ + ½ ZᵀMZ + ½ ξ̃ᵀ Λ ξ̃`` decreases along (28) as in (30), with
-the extra terms ``-½ κ ‖W ξ̃‖²_{K_Z⁻¹} - ½ λ ξ̃ᵀ (Λ - Λ₀) ξ̃ ≤ 0`` (``Λ ⪰ Λ₀`` is
-invariant, so the gain ``Λ⁻¹`` never exceeds the frozen one).
+the extra terms ``-½ κ n ‖W ξ̃‖²_{K_Z⁻¹} - ½ λ ξ̃ᵀ (Λ - Λ₀) ξ̃ ≤ 0`` (``Λ ⪰ Λ₀`` is
+invariant, so the gain ``Λ⁻¹`` never exceeds the frozen one; ``n ∈ (0, 1]`` bounds
+the least-squares term's instantaneous rate by ``λ_s``).
 
 Every function takes the group's batched arrays (leading axis ``n``) and uses only
 elementwise IEEE operations and sums in index order, so that

@@ -10,7 +10,9 @@ same floating-point operations, in the same order, on Python floats, so that
   ``model.front_velocity`` (7),
 * ``edge_sum`` == the edge sums of :class:`~.simulation.EdgeMeasurements` (``s_i``, ``ṡ_i``),
 * ``output`` / ``update`` == :meth:`~.controller.Controller.output` (15)-(17), (23) /
-  :meth:`~.controller.Controller.update` (the sampled scheme),
+  :meth:`~.controller.Controller.update` (the sampled scheme; with ``Gamma: auto`` its
+  composite step calls :mod:`.composite`'s numpy functions on this robot's ``(1, …)``
+  arrays, the group code's operations on the same numbers),
 
 *exactly* (not to a tolerance): each batched function uses only elementwise
 IEEE operations and column-ordered sums (:func:`~.controller._matvec`), and each
