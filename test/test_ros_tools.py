@@ -442,10 +442,25 @@ def _stop_and_check(
                 continue
             failures.append(f"{name}: exit {rc}")
     for path in logs:
-        for line in path.read_text(errors="replace").splitlines():
+        text = path.read_text(errors="replace")
+        if ros2_run:
+            text = CLI_FINALIZATION.sub("", text)
+        for line in text.splitlines():
             if BAD.search(line):
                 failures.append(f"{path.name}: {line}")
     return failures
+
+
+#: the ``ros2 run`` CLI's own last words when the SIGINT reaches it in its interpreter's
+#: finalization (``threading._shutdown``): Python prints the ``KeyboardInterrupt`` as an
+#: ignored exception instead of dying by the signal (exit -2, _stop_and_check's docstring)
+CLI_FINALIZATION = re.compile(
+    r"Exception ignored in: <module 'threading' from [^\n]*\n"
+    r"Traceback \(most recent call last\):\n"
+    r'  File "[^"\n]*threading\.py", line \d+, in _shutdown\n'
+    r"(?:    [^\n]*\n)*"
+    r"KeyboardInterrupt: ?(?:\n|$)"
+)
 
 
 def _all_finished_cleanly(logs: list[Path], count: int) -> bool:
