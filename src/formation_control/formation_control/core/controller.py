@@ -388,6 +388,12 @@ class Controller:
             self._alpha[h] = -np.expm1(-self._lam_f * h)
         return self._alpha[h]
 
+    def _composite_operands(self, state: ControllerState, out: ControlOutput) -> tuple:
+        """``(ξ̂, Λ, Λ₀, W, e, ρᵀZ, K_Z⁻¹)``: the operands the composite law's rate and
+        step share (:func:`.composite.composite_rate`, :func:`.composite.composite_step`)."""
+        W, e = self._prediction(state, out)
+        return state.xi_hat, state.info, state.info0, W, e, _gradient(out), self._Kz_inv
+
     def _prediction(self, state: ControllerState, out: ControlOutput):
         """``W``, ``e`` of the composite law from the filters' state (:mod:`.composite`)."""
         return composite.prediction_error(
@@ -431,22 +437,12 @@ class Controller:
                 xi_dot = np.zeros_like(state.xi_hat)
             return ControllerState(eta_dot, zeta_dot, xi_dot)
         if adaptation:
-            W, e = self._prediction(state, out)
-            xi_dot, P_dot = composite.composite_rate(
-                state.xi_hat,
-                state.info,
-                state.info0,
-                W,
-                e,
-                _gradient(out),
-                self._Kz_inv,
-                self._kappa_pe,
-                self._forget,
-                self._rate_pe,
+            xi_dot, info_dot = composite.composite_rate(
+                *self._composite_operands(state, out), self._kappa_pe, self._forget, self._rate_pe
             )
         else:
             xi_dot = np.zeros_like(state.xi_hat)
-            P_dot = None
+            info_dot = None
         dS, dg = self._excitation_rate(state, out)
         rf, zf, yf = composite.filters_rate(
             np.swapaxes(out.rho, 1, 2),
@@ -457,7 +453,7 @@ class Controller:
             state.y_f,
             self._lam_f,
         )
-        return ControllerState(eta_dot, zeta_dot, xi_dot, dS, dg, None, rf, zf, yf, P_dot)
+        return ControllerState(eta_dot, zeta_dot, xi_dot, dS, dg, None, rf, zf, yf, info_dot)
 
     def discretization(self, h: float) -> tuple[np.ndarray, np.ndarray]:
         """ZOH-exact ``(Ad, Bd)`` with ``Ad = e^{Hh}``, ``Bd = ∫₀ʰ e^{Hs} ds``."""
@@ -507,15 +503,8 @@ class Controller:
         info = state.info
         if adaptation:
             state = self.frozen(state)
-            W, e = self._prediction(state, out)
             xi_hat, info = composite.composite_step(
-                state.xi_hat,
-                state.info,
-                state.info0,
-                W,
-                e,
-                _gradient(out),
-                self._Kz_inv,
+                *self._composite_operands(state, out),
                 h,
                 self._kappa_pe,
                 self._forget,
