@@ -394,6 +394,11 @@ class Controller:
         W, e = self._prediction(state, out)
         return state.xi_hat, state.info, state.info0, W, e, _gradient(out), self._Kz_inv
 
+    @staticmethod
+    def _filter_operands(state: ControllerState, out: ControlOutput) -> tuple:
+        """``(ρᵀ, Z, ρ ξ̂, F[ρ]ᵀ, F[Z], F[ρ ξ̂])``: what the composite law's filters take."""
+        return np.swapaxes(out.rho, 1, 2), out.Z, out.rho_xi, state.rho_f, state.Z_f, state.y_f
+
     def _prediction(self, state: ControllerState, out: ControlOutput):
         """``W``, ``e`` of the composite law from the filters' state (:mod:`.composite`)."""
         return composite.prediction_error(
@@ -444,15 +449,7 @@ class Controller:
             xi_dot = np.zeros_like(state.xi_hat)
             info_dot = None
         dS, dg = self._excitation_rate(state, out)
-        rf, zf, yf = composite.filters_rate(
-            np.swapaxes(out.rho, 1, 2),
-            out.Z,
-            out.rho_xi,
-            state.rho_f,
-            state.Z_f,
-            state.y_f,
-            self._lam_f,
-        )
+        rf, zf, yf = composite.filters_rate(*self._filter_operands(state, out), self._lam_f)
         return ControllerState(eta_dot, zeta_dot, xi_dot, dS, dg, None, rf, zf, yf, info_dot)
 
     def discretization(self, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -514,13 +511,7 @@ class Controller:
             xi_hat = state.xi_hat
         dS, dg = self._excitation_rate(state, out)
         rf, zf, yf = composite.filters_step(
-            np.swapaxes(out.rho, 1, 2),
-            out.Z,
-            out.rho_xi,
-            state.rho_f,
-            state.Z_f,
-            state.y_f,
-            self.filter_alpha(h),
+            *self._filter_operands(state, out), self.filter_alpha(h)
         )
         return ControllerState(
             eta,
