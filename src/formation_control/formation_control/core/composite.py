@@ -118,7 +118,7 @@ def _normalized(kappa, cap, W, X, Kinv):
     return kappa / (1.0 + (kappa * q) / cap)
 
 
-def composite_rate(xi_hat, L, L0, W, e, grad, Kinv, kappa, forget, cap):
+def composite_rate(L, L0, W, e, grad, Kinv, kappa, forget, cap):
     """``(ξ̂̇, Λ̇)`` of the continuous law; ``grad = ρᵀ Z``."""
     kn = _normalized(kappa, cap, W, np.linalg.solve(L, W), Kinv)
     info, WKe = _ls_terms(W, e, Kinv, kn)

@@ -388,11 +388,32 @@ class Controller:
             self._alpha[h] = -np.expm1(-self._lam_f * h)
         return self._alpha[h]
 
-    def _composite_operands(self, state: ControllerState, out: ControlOutput) -> tuple:
-        """``(ξ̂, Λ, Λ₀, W, e, ρᵀZ, K_Z⁻¹)``: the operands the composite law's rate and
-        step share (:func:`.composite.composite_rate`, :func:`.composite.composite_step`)."""
-        W, e = self._prediction(state, out)
-        return state.xi_hat, state.info, state.info0, W, e, _gradient(out), self._Kz_inv
+    def composite_law(self, xi_hat, info, info0, rho_f, Z, Z_f, y_f, grad, h=None, rows=None):
+        """The composite law of robots ``rows`` (all by default) with their constants:
+        ``(ξ̂̇, Λ̇)`` (:func:`.composite.composite_rate`) or, with a step ``h``,
+        ``(ξ̂⁺, Λ⁺)`` (:func:`.composite.composite_step`); ``grad = ρᵀ Z``.  The group
+        code passes its arrays, :class:`~.kernel.RobotKernel` one robot's ``(1, …)``
+        arrays and ``rows = slice(0, 1)``, so both run the same operations."""
+        r = slice(None) if rows is None else rows
+        W, e = self._predict(xi_hat, rho_f, Z, Z_f, y_f, r)
+        const = (self._kappa_pe[r], self._forget[r], self._rate_pe[r])
+        if h is None:
+            return composite.composite_rate(info, info0, W, e, grad, self._Kz_inv[r], *const)
+        return composite.composite_step(xi_hat, info, info0, W, e, grad, self._Kz_inv[r], h, *const)
+
+    def _state_law(self, state: ControllerState, out: ControlOutput, h=None):
+        """:meth:`composite_law` of the group from its state and output."""
+        return self.composite_law(
+            state.xi_hat,
+            state.info,
+            state.info0,
+            state.rho_f,
+            out.Z,
+            state.Z_f,
+            state.y_f,
+            _gradient(out),
+            h,
+        )
 
     @staticmethod
     def _filter_operands(state: ControllerState, out: ControlOutput) -> tuple:
@@ -401,17 +422,20 @@ class Controller:
 
     def _prediction(self, state: ControllerState, out: ControlOutput):
         """``W``, ``e`` of the composite law from the filters' state (:mod:`.composite`)."""
+        return self._predict(state.xi_hat, state.rho_f, out.Z, state.Z_f, state.y_f, slice(None))
+
+    def _predict(self, xi_hat, rho_f, Z, Z_f, y_f, r: slice):
         return composite.prediction_error(
-            state.xi_hat,
-            state.rho_f,
-            out.Z,
-            state.Z_f,
-            state.y_f,
-            self.M0,
-            self.m1,
-            self.operators.cF,
-            self.K_Z,
-            self._lam_f,
+            xi_hat,
+            rho_f,
+            Z,
+            Z_f,
+            y_f,
+            self.M0[r],
+            self.m1[r],
+            self.operators.cF[r],
+            self.K_Z[r],
+            self._lam_f[r],
         )
 
     def _gain_t(self, state: ControllerState) -> np.ndarray:
@@ -442,9 +466,7 @@ class Controller:
                 xi_dot = np.zeros_like(state.xi_hat)
             return ControllerState(eta_dot, zeta_dot, xi_dot)
         if adaptation:
-            xi_dot, info_dot = composite.composite_rate(
-                *self._composite_operands(state, out), self._kappa_pe, self._forget, self._rate_pe
-            )
+            xi_dot, info_dot = self._state_law(state, out)
         else:
             xi_dot = np.zeros_like(state.xi_hat)
             info_dot = None
@@ -500,13 +522,7 @@ class Controller:
         info = state.info
         if adaptation:
             state = self.frozen(state)
-            xi_hat, info = composite.composite_step(
-                *self._composite_operands(state, out),
-                h,
-                self._kappa_pe,
-                self._forget,
-                self._rate_pe,
-            )
+            xi_hat, info = self._state_law(state, out, h)
         else:
             xi_hat = state.xi_hat
         dS, dg = self._excitation_rate(state, out)

@@ -11,7 +11,7 @@ same floating-point operations, in the same order, on Python floats, so that
 * ``edge_sum`` == the edge sums of :class:`~.simulation.EdgeMeasurements` (``s_i``, ``ṡ_i``),
 * ``output`` / ``update`` == :meth:`~.controller.Controller.output` (15)-(17), (23) /
   :meth:`~.controller.Controller.update` (the sampled scheme; with ``Gamma: auto`` its
-  composite step calls :mod:`.composite`'s numpy functions on this robot's ``(1, …)``
+  composite step calls the group's ``Controller.composite_law`` on this robot's ``(1, …)``
   arrays, the group code's operations on the same numbers),
 
 *exactly* (not to a tolerance): each batched function uses only elementwise
@@ -41,8 +41,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-
-from . import composite
 
 if TYPE_CHECKING:  # pragma: no cover
     from .group import RobotGroup
@@ -271,38 +269,22 @@ class RobotKernel:
         return KernelState(eta, zeta, xi_hat, S, g, gain, rho_f, Z_f, y_f, info, info0)
 
     def _composite_step(self, state: KernelState, out: KernelOutput, info0, info, h: float):
-        """:func:`~.composite.composite_step` on this robot's ``(1, …)`` arrays, the
-        group code's operations on the same numbers."""
-        c = self._controller
-        xi = np.array([state.xi_hat])
-        W, e = composite.prediction_error(
-            xi,
+        """The group's :meth:`~.controller.Controller.composite_law` step on this robot's
+        ``(1, …)`` arrays: the same operations on the same numbers."""
+        Z0, Z1 = out.Z
+        xi, info_next = self._controller.composite_law(
+            np.array([state.xi_hat]),
+            np.array([info]),
+            np.array([info0]),
             np.array([state.rho_f]),
             np.array([out.Z]),
             np.array([state.Z_f]),
             np.array([state.y_f]),
-            c.M0[:1],
-            c.m1[:1],
-            c.operators.cF[:1],
-            c.K_Z[:1],
-            c._lam_f[:1],
-        )
-        Z0, Z1 = out.Z
-        grad = np.array([[r[0] * Z0 + r[1] * Z1 for r in out.rho_t]])
-        xi, Pn = composite.composite_step(
-            xi,
-            np.array([info]),
-            np.array([info0]),
-            W,
-            e,
-            grad,
-            c._Kz_inv[:1],
+            np.array([[r[0] * Z0 + r[1] * Z1 for r in out.rho_t]]),
             h,
-            c._kappa_pe[:1],
-            c._forget[:1],
-            c._rate_pe[:1],
+            slice(0, 1),
         )
-        return xi[0].tolist(), Pn[0].tolist()
+        return xi[0].tolist(), info_next[0].tolist()
 
     def _alpha(self, h: float) -> float:
         return float(self._controller.filter_alpha(h)[0])
