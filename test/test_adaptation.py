@@ -194,11 +194,11 @@ def test_prediction_error_is_the_regression_error_of_the_closed_loop(monkeypatch
     seen = []
     derivative = Controller.derivative
 
-    def spy(self, state, out, adaptation):
+    def spy(self, state, out, adaptation, **kw):
         W, e = self._prediction(state, out)
         xt = state.xi_hat - xi_true
         seen.append((np.abs(e - np.add.reduce(W * xt[:, :, None], axis=1)), np.abs(e)))
-        return derivative(self, state, out, adaptation)
+        return derivative(self, state, out, adaptation, **kw)
 
     monkeypatch.setattr(Controller, "derivative", spy)
     simulate(sc, time="continuous", duration=21.0)

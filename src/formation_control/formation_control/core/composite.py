@@ -44,6 +44,8 @@ __all__ = [
     "composite_rate",
     "composite_step",
     "spd_solve",
+    "whitening",
+    "whitened",
 ]
 
 
@@ -109,6 +111,30 @@ def spd_solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
         M = M - M[:, :, c][:, :, None] * row[:, None, :]
         M[:, c, :] = row
     return M[:, :, p:]
+
+
+def whitening(L0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``T = C⁻¹ (n, p, p)`` of the Cholesky factor ``Λ₀ = C Cᵀ`` and ``Λ̃₀ = T Λ₀ Tᵀ``
+    (``≈ I``, symmetrized): coordinates in which the continuous law is well conditioned.
+
+    ``Λ₀`` reaches scaled condition numbers near 10¹¹ (its a-block is regularized only
+    by ``ε`` of :class:`~.autogain.AutoGain`), so ``Λ⁻¹ v`` is known to about 10⁻⁵ and
+    moves by as much for a relative change of ``Λ`` far below any tolerance; an adaptive
+    solver reads that as local error of ``ξ̂`` and shortens its steps to it.  With
+    ``χ = T⁻ᵀ ξ̂`` and ``Λ̃ = T Λ Tᵀ ⪰ Λ̃₀`` the law keeps its form (:func:`whitened`),
+    ``Λ̃⁻¹`` is bounded by one, and an error in ``χ`` is one in the metric ``Λ₀`` of (29).
+    """
+    T = np.linalg.inv(np.linalg.cholesky(L0))
+    Lt = T @ L0 @ np.swapaxes(T, 1, 2)
+    return T, 0.5 * (Lt + np.swapaxes(Lt, 1, 2))
+
+
+def whitened(T: np.ndarray, W: np.ndarray, grad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(T W, T grad)``: the regressor and gradient of :func:`composite_rate` in the
+    coordinates of :func:`whitening`, where ``e = W ξ̂ - y = (T W)ᵀ χ - y`` and
+    ``χ̇ = T⁻ᵀ ξ̂̇ = Λ̃⁻¹ T (ρᵀ Z - κ n Wᵀ K⁻¹ e)``; ``n`` is unchanged
+    (``tr(K⁻¹ W Λ⁻¹ Wᵀ)`` is invariant)."""
+    return T @ W, (T @ grad[:, :, None])[:, :, 0]
 
 
 def _normalized(kappa, cap, W, X, Kinv):

@@ -388,20 +388,28 @@ class Controller:
             self._alpha[h] = -np.expm1(-self._lam_f * h)
         return self._alpha[h]
 
-    def composite_law(self, xi_hat, info, info0, rho_f, Z, Z_f, y_f, grad, h=None, rows=None):
+    def composite_law(
+        self, xi_hat, info, info0, rho_f, Z, Z_f, y_f, grad, h=None, rows=None, whitening=None
+    ):
         """The composite law of robots ``rows`` (all by default) with their constants:
         ``(ξ̂̇, Λ̇)`` (:func:`.composite.composite_rate`) or, with a step ``h``,
         ``(ξ̂⁺, Λ⁺)`` (:func:`.composite.composite_step`); ``grad = ρᵀ Z``.  The group
         code passes its arrays, :class:`~.kernel.RobotKernel` one robot's ``(1, …)``
-        arrays and ``rows = slice(0, 1)``, so both run the same operations."""
+        arrays and ``rows = slice(0, 1)``, so both run the same operations.
+
+        ``whitening`` ``T (n, p, p)`` (rates only): the same law in the coordinates
+        ``χ = T⁻ᵀ ξ̂``, ``Λ̃ = T Λ Tᵀ`` (:func:`.composite.whitened`); ``info``,
+        ``info0`` are then ``Λ̃``, ``Λ̃₀`` and the result is ``(χ̇, Λ̃̇)``."""
         r = slice(None) if rows is None else rows
         W, e = self._predict(xi_hat, rho_f, Z, Z_f, y_f, r)
         const = (self._kappa_pe[r], self._forget[r], self._rate_pe[r])
         if h is None:
+            if whitening is not None:
+                W, grad = composite.whitened(whitening, W, grad)
             return composite.composite_rate(info, info0, W, e, grad, self._Kz_inv[r], *const)
         return composite.composite_step(xi_hat, info, info0, W, e, grad, self._Kz_inv[r], h, *const)
 
-    def _state_law(self, state: ControllerState, out: ControlOutput, h=None):
+    def _state_law(self, state: ControllerState, out: ControlOutput, h=None, whitening=None):
         """:meth:`composite_law` of the group from its state and output."""
         return self.composite_law(
             state.xi_hat,
@@ -413,6 +421,7 @@ class Controller:
             state.y_f,
             _gradient(out),
             h,
+            whitening=whitening,
         )
 
     @staticmethod
@@ -453,9 +462,16 @@ class Controller:
 
     # -------------------------------------------------------------- dynamics
     def derivative(
-        self, state: ControllerState, out: ControlOutput, adaptation: bool
+        self,
+        state: ControllerState,
+        out: ControlOutput,
+        adaptation: bool,
+        whitening: np.ndarray | None = None,
     ) -> ControllerState:
-        """Continuous-time right-hand side of (23) (with ``Gamma: auto``: of the composite law)."""
+        """Continuous-time right-hand side of (23) (with ``Gamma: auto``: of the composite law).
+
+        ``whitening``: see :meth:`composite_law`; the returned ``xi_hat`` and ``info``
+        are then ``χ̇`` and ``Λ̃̇``."""
         Hx = self.H @ np.stack((state.eta, state.zeta), axis=2)
         eta_dot = Hx[:, :, 0] + out.eta_input
         zeta_dot = Hx[:, :, 1] + out.zeta_input
@@ -466,7 +482,7 @@ class Controller:
                 xi_dot = np.zeros_like(state.xi_hat)
             return ControllerState(eta_dot, zeta_dot, xi_dot)
         if adaptation:
-            xi_dot, info_dot = self._state_law(state, out)
+            xi_dot, info_dot = self._state_law(state, out, whitening=whitening)
         else:
             xi_dot = np.zeros_like(state.xi_hat)
             info_dot = None

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from . import model
+from . import composite, model
 from .controller import ControllerState, error_variables
 from .group import RobotGroup, group_robots
 from .sampling import log_every, step_index
@@ -320,7 +320,10 @@ def simulate_continuous(
             y0[sl[base + 7]] = st.Z_f.ravel()
             y0[sl[base + 8]] = st.y_f.ravel()
     gains: list[np.ndarray | None] = [None] * len(groups)  # frozen Gamma auto, per group
-    infos0: list[np.ndarray | None] = [None] * len(groups)  # and its inverse Λ₀
+    # from the freeze on, an auto group's xi and info slots hold χ = T⁻ᵀ ξ̂ and
+    # Λ̃ = T Λ Tᵀ with Λ₀ = T⁻¹ T⁻ᵀ (composite.whitening): the same law, conditioned
+    whiten: list[np.ndarray | None] = [None] * len(groups)  # T per group
+    infos0: list[np.ndarray | None] = [None] * len(groups)  # and Λ̃₀ (≈ I)
     y0[sl[0]] = q0.ravel()
     y0[sl[1]] = nu0.ravel()
 
@@ -331,9 +334,10 @@ def simulate_continuous(
         for j, g in enumerate(groups):
             b = 2 + W * j
             n, m, p = g.n, g.m, g.p
-            st = ControllerState(
-                y[sl[b + 1]].reshape(n, m), y[sl[b + 2]].reshape(n, m), y[sl[b + 3]].reshape(n, p)
-            )
+            xi = y[sl[b + 3]].reshape(n, p)
+            if whiten[j] is not None:
+                xi = (xi[:, None, :] @ whiten[j])[:, 0]  # ξ̂ = Tᵀ χ
+            st = ControllerState(y[sl[b + 1]].reshape(n, m), y[sl[b + 2]].reshape(n, m), xi)
             if g.auto:
                 st.S, st.g = y[sl[b + 4]].reshape(n, m, m), y[sl[b + 5]].reshape(n, p)
                 st.gain, st.info0 = gains[j], infos0[j]
@@ -384,7 +388,7 @@ def simulate_continuous(
             for j, (g, (w, st), out) in enumerate(zip(groups, parts, outs, strict=True)):
                 b = 2 + W * j
                 dy[sl[b]] = (g.Phi[mism] @ w[:, :, None]).ravel()
-                der = g.controller.derivative(st, out, adapt)
+                der = g.controller.derivative(st, out, adapt, whitening=whiten[j])
                 dy[sl[b + 1]] = der.eta.ravel()
                 dy[sl[b + 2]] = der.zeta.ravel()
                 dy[sl[b + 3]] = der.xi_hat.ravel()
@@ -407,9 +411,8 @@ def simulate_continuous(
     t_log = np.arange(n_log + 1) / scenario.log_rate
     logs: dict[str, list] = {"t": [], "q": [], "nu": [], "u": [], "d": [], "xi": [], "f": []}
     y = y0
-    # absolute tolerances per state; entry (i, j) of the composite law's information Λ is
-    # judged against √(Λ₀ᵢᵢ Λ₀ⱼⱼ) of the frozen one (whose entries span up to 10¹⁴, and Λ
-    # only grows from it): atol alone there is what cost most of the steps
+    # absolute tolerances per state; entry (i, j) of the whitened information Λ̃ is
+    # judged against √(Λ̃₀ᵢᵢ Λ̃₀ⱼⱼ) ≈ 1 (Λ̃ only grows from Λ̃₀)
     atol = np.full(y0.size, scenario.atol)
     t0 = _time.perf_counter()
     for a, b in zip(cuts[:-1], cuts[1:], strict=True):
@@ -425,8 +428,11 @@ def simulate_continuous(
             for j, (_, st) in enumerate(unpack(y)[2]):
                 if groups[j].auto and gains[j] is None:
                     fz = groups[j].controller.frozen(st)
-                    gains[j], infos0[j] = fz.gain, fz.info0
-                    y[sl[2 + W * j + 9]] = infos0[j].ravel()  # the composite law's Λ = Λ₀
+                    gains[j] = fz.gain
+                    whiten[j], infos0[j] = composite.whitening(fz.info0)
+                    chi = np.linalg.solve(np.swapaxes(whiten[j], 1, 2), st.xi_hat[:, :, None])
+                    y[sl[2 + W * j + 3]] = chi.ravel()  # χ = T⁻ᵀ ξ̂
+                    y[sl[2 + W * j + 9]] = infos0[j].ravel()  # the composite law's Λ̃ = Λ̃₀
                     diag = np.sqrt(np.diagonal(infos0[j], axis1=1, axis2=2))  # (n, p)
                     scale = scenario.rtol * diag[:, :, None] * diag[:, None, :]
                     atol[sl[2 + W * j + 9]] = np.maximum(scenario.atol, scale).ravel()
