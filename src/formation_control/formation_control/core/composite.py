@@ -145,10 +145,18 @@ def _normalized(kappa, cap, W, X, Kinv):
 
 
 def composite_rate(L, L0, W, e, grad, Kinv, kappa, forget, cap):
-    """``(ξ̂̇, Λ̇)`` of the continuous law; ``grad = ρᵀ Z``."""
-    kn = _normalized(kappa, cap, W, np.linalg.solve(L, W), Kinv)
-    info, WKe = _ls_terms(W, e, Kinv, kn)
-    xi_dot = np.linalg.solve(L, (grad - WKe)[:, :, None])[:, :, 0]
+    """``(ξ̂̇, Λ̇)`` of the continuous law; ``grad = ρᵀ Z``.
+
+    One solve gives both ``X = Λ⁻¹ Wᵀ``, which ``n`` needs, and ``Λ⁻¹ ρᵀ Z``:
+    ``ξ̂̇ = Λ⁻¹ ρᵀ Z - κ n X K⁻¹ e``."""
+    sol = np.linalg.solve(L, np.concatenate((W, grad[:, :, None]), axis=2))
+    X = sol[:, :, :2]
+    kn = _normalized(kappa, cap, W, X, Kinv)
+    info, _ = _ls_terms(W, e, Kinv, kn)
+    Ke = _mat2(Kinv, e)
+    xi_dot = sol[:, :, 2] - kn[:, None] * (
+        X[:, :, 0] * Ke[:, None, 0] + X[:, :, 1] * Ke[:, None, 1]
+    )
     return xi_dot, info - forget[:, None, None] * (L - L0)
 
 
