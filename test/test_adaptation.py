@@ -8,11 +8,14 @@ phase, before the switch) is rejected.
 The composite law's prediction error is the regression error of (28): with the
 true parameters it is ``W ξ̃`` up to terms that decay.  On the regression seeds
 (one to three harmonics, including the k = 3 fleet of seed 14, which the gradient
-alone took 17.7 s on) the continuous closed loop recovers as the issue asks (below
+alone took 17.7 s on, and seeds 18 and 26, which the law with κ = 100 did not bring
+10³ below their 21.9 s error by 40 s) the continuous closed loop recovers as the issue asks (below
 1 % of the 21.9 s error within 10 s of the switch, 10³ below it at 40 s, no
 growth after 30 s) and the 1 kHz sampled loop returns to within twice its
 pre-mismatch floor (seed 0 too, which the gradient alone left at a tenth of its
-21.9 s error), with its information never below the frozen one.
+21.9 s error), with its information never below the frozen one.  The continuous run's
+whitened coordinates are the same law, and they keep the solver's steps from being
+cut to the information's conditioning.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import numpy as np
 import pytest
 import yaml
 
+from formation_control.core import composite
 from formation_control.core.controller import Controller
 from formation_control.core.generator import (
     GRAPH_KINDS,
@@ -236,7 +240,9 @@ def test_sampled_information_stays_above_the_frozen_one(monkeypatch):
     assert np.all(np.isfinite(res.q))
 
 
-@pytest.mark.parametrize("seed", [11, 25, 27, 19, 23, 14])  # k = 1, 1, 1, 2, 3, 3
+# k = 1, 1, 1, 2, 3, 3; 18 and 26 (k = 3) are fleets the law with κ = 100 left above the
+# 40 s figure (26: 17 s to 1 %), 21 (k = 3) one whose continuous run took 215 s then
+@pytest.mark.parametrize("seed", [11, 25, 27, 19, 23, 14, 18, 26, 21])
 def test_auto_recovers_continuous(seed):
     sc = parse_scenario(generate_scenario(seed))
     t, e, at, peak = _figures(sc, "continuous")
@@ -254,3 +260,56 @@ def test_auto_recovers_sampled_1khz(seed):
     t, e, at, peak = _figures(sc, "sampled")
     assert np.all(np.isfinite(e))
     assert peak(39.0, 40.0) <= 2.0 * peak(13.9, 14.9)
+
+
+def test_whitened_law_is_the_same_law():
+    """The continuous run's coordinates ``χ = T⁻ᵀ ξ̂``, ``Λ̃ = T Λ Tᵀ`` (composite.whitening)
+    give the same ``ξ̂̇ = Tᵀ χ̇`` and ``Λ̇ = T⁻¹ Λ̃̇ T⁻ᵀ`` as the law in ``ξ̂``, ``Λ``
+    (well-conditioned random operands, so the comparison is to the rounding)."""
+    rng = np.random.default_rng(5)
+    n, p = 3, 7
+    A = rng.standard_normal((n, p, p))
+    L0 = A @ A.swapaxes(1, 2) + p * np.eye(p)
+    B = rng.standard_normal((n, p, 2))
+    L = L0 + 3.0 * B @ B.swapaxes(1, 2)
+    W, grad, e = (
+        rng.standard_normal((n, p, 2)),
+        rng.standard_normal((n, p)),
+        rng.standard_normal((n, 2)),
+    )
+    K = rng.standard_normal((n, 2, 2))
+    Kinv = np.linalg.inv(K @ K.swapaxes(1, 2) + np.eye(2))
+    const = (np.full(n, 40.0), np.full(n, 1.0), np.full(n, 50.0))
+    xi_dot, L_dot = composite.composite_rate(L, L0, W, e, grad, Kinv, *const)
+    T, Lt0 = composite.whitening(L0)
+    np.testing.assert_allclose(Lt0, np.broadcast_to(np.eye(p), Lt0.shape), atol=1e-12)
+    Lt = T @ L @ T.swapaxes(1, 2)
+    Wt, gt = composite.whitened(T, W, grad)
+    chi_dot, Lt_dot = composite.composite_rate(Lt, Lt0, Wt, e, gt, Kinv, *const)
+    np.testing.assert_allclose((chi_dot[:, None, :] @ T)[:, 0], xi_dot, rtol=1e-10, atol=1e-12)
+    Ti = np.linalg.inv(T)
+    np.testing.assert_allclose(Ti @ Lt_dot @ Ti.swapaxes(1, 2), L_dot, rtol=1e-10, atol=1e-10)
+    # and a wrong transform (T in place of Tᵀ for the gradient) is not
+    bad = composite.composite_rate(
+        Lt, Lt0, Wt, e, (T.swapaxes(1, 2) @ grad[:, :, None])[:, :, 0], Kinv, *const
+    )
+    assert not np.allclose((bad[0][:, None, :] @ T)[:, 0], xi_dot, rtol=1e-6)
+
+
+def test_continuous_solver_steps_are_not_cut_by_the_information(monkeypatch):
+    """Seed 26 (nine robots, k = 3): its frozen information has scaled condition numbers
+    up to 10¹¹, and in those coordinates ``Λ⁻¹ v`` jumps with ``Λ``'s rounding.  In the
+    whitened ones (composite.whitening) the first half second after the switch took 836
+    right-hand sides; in ``Λ``'s own, 58 259, for the same ‖z̃‖ to seven digits
+    (docs/performance.md, 2026-12-24, twelfth sitting)."""
+    sc = parse_scenario(generate_scenario(26))
+    calls = []
+    derivative = Controller.derivative
+
+    def spy(self, state, out, adaptation, **kw):
+        calls.append(adaptation)
+        return derivative(self, state, out, adaptation, **kw)
+
+    monkeypatch.setattr(Controller, "derivative", spy)
+    simulate(sc, time="continuous", duration=22.5)
+    assert 0 < sum(calls) < 3000

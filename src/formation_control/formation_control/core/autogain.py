@@ -42,7 +42,7 @@ class AutoGain:
     c_b: float = 0.1  # 1/s: b-block rate relative to its energy at the switch
     mu: float = 2.0  # 1/s: forgetting rate of S and g
     # composite adaptation (core/composite.py) from the freeze on
-    kappa_pe: float = 100.0  # weight of the prediction-error term, in the K_Z⁻¹ metric
+    kappa_pe: float = 1.0e4  # weight of the prediction-error term, in the K_Z⁻¹ metric
     lambda_f: float = 20.0  # 1/s: bandwidth of the regressor filter F = λ_f/(s + λ_f)
     forget: float = 1.0  # 1/s: rate at which the information Γ⁻¹ relaxes to the frozen one
     rate_pe: float = 50.0  # 1/s: bound of the prediction-error term's instantaneous rate
