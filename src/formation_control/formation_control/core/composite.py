@@ -167,10 +167,29 @@ def composite_step(xi_hat, L, L0, W, e, grad, Kinv, h, kappa, forget, cap):
     (symmetrized to the bit) and ``ξ̂⁺ = ξ̂ + h (Λ⁺)⁻¹ (ρᵀ Z - κ n Wᵀ K⁻¹ e)``: with
     the new information the least-squares part contracts ``ξ̃`` as ``(Λ⁺)⁻¹ Λ'`` for
     any step, where an explicit step of a gain this large would not.
+
+    One solve with ``Λ'`` gives ``X = Λ'⁻¹ Wᵀ`` (for ``n``) and ``Λ'⁻¹ ρᵀ Z``;
+    ``(Λ⁺)⁻¹`` follows from them by the Woodbury identity for the rank-2 update,
+    ``(Λ' + Wᵀ C W)⁻¹ u = Λ'⁻¹ u - X C (I + W X C)⁻¹ W Λ'⁻¹ u``, ``C = h κ n K⁻¹``,
+    with a 2 × 2 inverse.
     """
     Lp = L - (h * forget)[:, None, None] * (L - L0)
-    kn = _normalized(kappa, cap, W, spd_solve(Lp, W), Kinv)
-    info, WKe = _ls_terms(W, e, Kinv, kn)
+    sol = spd_solve(Lp, np.concatenate((W, grad[:, :, None]), axis=2))
+    X = sol[:, :, :2]
+    kn = _normalized(kappa, cap, W, X, Kinv)
+    info, _ = _ls_terms(W, e, Kinv, kn)
     Ln = Lp + h * info
     Ln = 0.5 * (Ln + Ln.swapaxes(1, 2))
-    return xi_hat + h * spd_solve(Ln, (grad - WKe)[:, :, None])[:, :, 0], Ln
+    Ke = _mat2(Kinv, e)
+    u0 = sol[:, :, 2] - kn[:, None] * (X[:, :, 0] * Ke[:, None, 0] + X[:, :, 1] * Ke[:, None, 1])
+    C = (h * kn)[:, None, None] * Kinv  # (n, 2, 2)
+    XC = _mat2(np.ascontiguousarray(C.swapaxes(1, 2)), X)  # rows: X_j C
+    G = _sum_p(W[:, :, :, None] * XC[:, :, None, :])  # W X C (n, 2, 2)
+    G[:, 0, 0] += 1.0
+    G[:, 1, 1] += 1.0
+    Wu = _sum_p(W * u0[:, :, None])  # W Λ'⁻¹ u (n, 2)
+    det = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] * G[:, 1, 0]
+    c0 = (G[:, 1, 1] * Wu[:, 0] - G[:, 0, 1] * Wu[:, 1]) / det  # (I + W X C)⁻¹ W Λ'⁻¹ u
+    c1 = (G[:, 0, 0] * Wu[:, 1] - G[:, 1, 0] * Wu[:, 0]) / det
+    step = u0 - (XC[:, :, 0] * c0[:, None] + XC[:, :, 1] * c1[:, None])
+    return xi_hat + h * step, Ln
