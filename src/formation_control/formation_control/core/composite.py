@@ -90,14 +90,25 @@ def prediction_error(xi_hat, rho_f, Z, Z_f, y_f, M0, m1, cF, K, lam_f):
     return W, e
 
 
-def _ls_terms(W, e, Kinv, kappa):
-    """``κ Wᵀ K⁻¹ W (n, p, p)`` and ``κ Wᵀ K⁻¹ e (n, p)``."""
+def _information_rate(W, Kinv, kn):
+    """``κ n Wᵀ K⁻¹ W (n, p, p)`` for ``kn = κ n (n,)``."""
     KW = _mat2(Kinv, W)  # row j: K⁻¹ W_j
-    k = kappa[:, None]
     WKW = W[:, :, None, 0] * KW[:, None, :, 0] + W[:, :, None, 1] * KW[:, None, :, 1]
-    info = k[:, :, None] * WKW
+    return kn[:, None, None] * WKW
+
+
+def _solved(solve, L, W, e, grad, Kinv, kappa, cap):
+    """``X = L⁻¹ Wᵀ (n, p, 2)``, ``κ n`` and ``L⁻¹ (ρᵀ Z - κ n Wᵀ K⁻¹ e) (n, p)`` from one
+    ``solve(L, [Wᵀ, ρᵀ Z])``: ``n`` needs ``X``, and the second is ``L⁻¹ ρᵀ Z - κ n X K⁻¹ e``."""
+    sol = solve(L, np.concatenate((W, grad[:, :, None]), axis=2))
+    X = sol[:, :, :2]
+    kn = _normalized(kappa, cap, W, X, Kinv)
     Ke = _mat2(Kinv, e)
-    return info, k * (W[:, :, 0] * Ke[:, None, 0] + W[:, :, 1] * Ke[:, None, 1])
+    return (
+        X,
+        kn,
+        sol[:, :, 2] - kn[:, None] * (X[:, :, 0] * Ke[:, None, 0] + X[:, :, 1] * Ke[:, None, 1]),
+    )
 
 
 def spd_solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -145,19 +156,9 @@ def _normalized(kappa, cap, W, X, Kinv):
 
 
 def composite_rate(L, L0, W, e, grad, Kinv, kappa, forget, cap):
-    """``(ξ̂̇, Λ̇)`` of the continuous law; ``grad = ρᵀ Z``.
-
-    One solve gives both ``X = Λ⁻¹ Wᵀ``, which ``n`` needs, and ``Λ⁻¹ ρᵀ Z``:
-    ``ξ̂̇ = Λ⁻¹ ρᵀ Z - κ n X K⁻¹ e``."""
-    sol = np.linalg.solve(L, np.concatenate((W, grad[:, :, None]), axis=2))
-    X = sol[:, :, :2]
-    kn = _normalized(kappa, cap, W, X, Kinv)
-    info, _ = _ls_terms(W, e, Kinv, kn)
-    Ke = _mat2(Kinv, e)
-    xi_dot = sol[:, :, 2] - kn[:, None] * (
-        X[:, :, 0] * Ke[:, None, 0] + X[:, :, 1] * Ke[:, None, 1]
-    )
-    return xi_dot, info - forget[:, None, None] * (L - L0)
+    """``(ξ̂̇, Λ̇)`` of the continuous law; ``grad = ρᵀ Z``."""
+    _, kn, xi_dot = _solved(np.linalg.solve, L, W, e, grad, Kinv, kappa, cap)
+    return xi_dot, _information_rate(W, Kinv, kn) - forget[:, None, None] * (L - L0)
 
 
 def composite_step(xi_hat, L, L0, W, e, grad, Kinv, h, kappa, forget, cap):
@@ -174,14 +175,9 @@ def composite_step(xi_hat, L, L0, W, e, grad, Kinv, h, kappa, forget, cap):
     with a 2 × 2 inverse.
     """
     Lp = L - (h * forget)[:, None, None] * (L - L0)
-    sol = spd_solve(Lp, np.concatenate((W, grad[:, :, None]), axis=2))
-    X = sol[:, :, :2]
-    kn = _normalized(kappa, cap, W, X, Kinv)
-    info, _ = _ls_terms(W, e, Kinv, kn)
-    Ln = Lp + h * info
+    X, kn, u0 = _solved(spd_solve, Lp, W, e, grad, Kinv, kappa, cap)
+    Ln = Lp + h * _information_rate(W, Kinv, kn)
     Ln = 0.5 * (Ln + Ln.swapaxes(1, 2))
-    Ke = _mat2(Kinv, e)
-    u0 = sol[:, :, 2] - kn[:, None] * (X[:, :, 0] * Ke[:, None, 0] + X[:, :, 1] * Ke[:, None, 1])
     C = (h * kn)[:, None, None] * Kinv  # (n, 2, 2)
     XC = _mat2(np.ascontiguousarray(C.swapaxes(1, 2)), X)  # rows: X_j C
     G = _sum_p(W[:, :, :, None] * XC[:, :, None, :])  # W X C (n, 2, 2)
