@@ -299,9 +299,9 @@ def test_whitened_law_is_the_same_law():
 def test_continuous_solver_steps_are_not_cut_by_the_information(monkeypatch):
     """Seed 26 (nine robots, k = 3): its frozen information has scaled condition numbers
     up to 10¹¹, and in those coordinates ``Λ⁻¹ v`` jumps with ``Λ``'s rounding.  In the
-    whitened ones (composite.whitening) the first half second after the switch took 836
-    right-hand sides; in ``Λ``'s own, 58 259, for the same ‖z̃‖ to seven digits
-    (docs/performance.md, 2026-12-24, twelfth sitting)."""
+    whitened ones (composite.whitening) the first half second after the switch takes a
+    few hundred right-hand sides, where ``Λ``'s own took tens of thousands for the same
+    ‖z̃‖ (the counts: docs/performance.md)."""
     sc = parse_scenario(generate_scenario(26))
     calls = []
     derivative = Controller.derivative
