@@ -15,6 +15,11 @@ of issue #12:
   [30, 35] s, or both at round-off, < 1e-12 m);
 * sampled 1 kHz: max over [39, 40] s within 2× the pre-mismatch floor.
 
+Mode ``fixed`` is the continuous run of the same scenario with adaptation off (``ξ̂``
+held from the switch on): a baseline with no checks.  With it and ``continuous``, a
+last table gives per scenario the two walls, their ratio and the right-hand sides
+each solve took: how much of a run's cost the adaptation adds to the loop's own.
+
 ``--scenario FILE`` adds scenario files (e.g. the paper scenario).  Wall times are
 indicative only when other work shares the machine.
 """
@@ -32,6 +37,7 @@ import numpy as np
 T_FLOOR = (13.9, 14.9)
 T_PRE = 21.9
 T_SWITCH = 22.0
+MODES = ("continuous", "sampled", "fixed")
 
 
 def phase_metrics(t: np.ndarray, e: np.ndarray) -> dict:
@@ -83,6 +89,11 @@ def run_one(job: tuple[str, str, float]) -> dict:
     from formation_control.core.simulation import fleet_norms, simulate
 
     label, mode, limit = job
+    rhs = [0]
+
+    def count(_t: float) -> None:
+        rhs[0] += 1
+
     if label.startswith("seed:"):
         seed = int(label[5:])
         sc = parse_scenario(generate_scenario(seed), f"generated_{seed}")
@@ -92,7 +103,13 @@ def run_one(job: tuple[str, str, float]) -> dict:
     signal.signal(signal.SIGALRM, _alarm)
     signal.alarm(int(limit))
     try:
-        res = simulate(sc, time=mode, rate=1000.0 if mode == "sampled" else None)
+        res = simulate(
+            sc,
+            time="sampled" if mode == "sampled" else "continuous",
+            rate=1000.0 if mode == "sampled" else None,
+            adaptation=mode != "fixed",
+            progress=None if mode == "sampled" else count,
+        )
         e = fleet_norms(sc, res.q, res.nu, res.u, res.d)["formation_error"]
         if not np.all(np.isfinite(e)):
             raise FloatingPointError("non-finite ‖z̃‖")
@@ -107,6 +124,7 @@ def run_one(job: tuple[str, str, float]) -> dict:
         label=label,
         mode=mode,
         wall=time.perf_counter() - t0,
+        rhs=rhs[0] if mode != "sampled" else None,
         N=sc.n_robots,
         k=len(sc.robots[0].frequencies),
         p=sc.robots[0].parametrization.size,
@@ -119,6 +137,8 @@ def checks(r: dict) -> list[str]:
     if "error" in r:
         return ["timed out"] if r.get("timed_out") else ["diverged"]
     fails = []
+    if r["mode"] == "fixed":
+        return fails
     if r["mode"] == "continuous":
         if r["t1"] is None or r["t1"] > 10.0:
             fails.append("1%>10s")
@@ -146,8 +166,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--limit", type=float, default=300.0, help="wall s per run, then: timed out")
     args = ap.parse_args(argv)
     modes = [m for m in args.modes.split(",") if m]
-    if any(m not in ("continuous", "sampled") for m in modes) or args.count < 0:
-        print("bench_adaptation: error: --modes is continuous and/or sampled", file=sys.stderr)
+    if not modes or any(m not in MODES for m in modes) or args.count < 0:
+        print(
+            f"bench_adaptation: error: --modes is a comma-separated subset of {','.join(MODES)}",
+            file=sys.stderr,
+        )
         return 2
     labels = [f"seed:{s}" for s in range(args.seed, args.seed + args.count)] + args.scenario
     jobs = [(lab, m, args.limit) for lab in labels for m in modes]
@@ -190,8 +213,12 @@ def main(argv: list[str] | None = None) -> int:
                 q = np.percentile(vals, [0, 50, 100])
                 spec = ".2f" if key in ("t1", "wall") else ".2e"
                 print(f"| {mode} | {name} | {q[0]:{spec}} | {q[1]:{spec}} | {q[2]:{spec}} |")
+    if "continuous" in modes and "fixed" in modes:
+        _print_costs(rows)
     n_fail = 0
     for mode in modes:
+        if mode == "fixed":
+            continue
         mine = [r for r in rows if r["mode"] == mode]
         failed = [r for r in mine if checks(r)]
         n_fail += len(failed)
@@ -210,13 +237,36 @@ def _print_row(r: dict) -> None:
         )
         return
     fails = checks(r)
-    verdict = "ok" if not fails else ", ".join(fails)
+    verdict = "baseline" if r["mode"] == "fixed" else "ok" if not fails else ", ".join(fails)
     print(
         f"| {r['label']} | {r['N']} | {r['k']} | {r['p']} | {r['mode']} | {_fmt(r['floor'])} "
         f"| {_fmt(r['pre'])} | {_fmt(r['t1'], '.2f')} | {_fmt(r['e40'])} "
         f"| {r['e40'] / r['pre']:.1e} | {r['wall']:.1f} | {verdict} |",
         flush=True,
     )
+
+
+def _print_costs(rows: list[dict]) -> None:
+    """Per scenario: the adaptive and the fixed run's walls and right-hand sides."""
+    by = {(r["label"], r["mode"]): r for r in rows if "error" not in r}
+    print(
+        "\n| scenario | N | k | p | wall adaptive (s) | wall fixed (s) | ratio "
+        "| rhs adaptive | rhs fixed |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    ratios = []
+    for (label, mode), a in by.items():
+        f = by.get((label, "fixed"))
+        if mode != "continuous" or f is None:
+            continue
+        ratios.append(a["wall"] / f["wall"])
+        print(
+            f"| {label} | {a['N']} | {a['k']} | {a['p']} | {a['wall']:.1f} | {f['wall']:.1f} "
+            f"| {ratios[-1]:.2f} | {a['rhs']} | {f['rhs']} |"
+        )
+    if ratios:
+        q = np.percentile(ratios, [0, 50, 100])
+        print(f"\nwall adaptive / fixed: min {q[0]:.2f}, median {q[1]:.2f}, max {q[2]:.2f}")
 
 
 if __name__ == "__main__":
