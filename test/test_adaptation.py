@@ -301,7 +301,8 @@ def test_continuous_solver_steps_are_not_cut_by_the_information(monkeypatch):
     up to 10¹¹, and in those coordinates ``Λ⁻¹ v`` jumps with ``Λ``'s rounding.  In the
     whitened ones (composite.whitening) the first half second after the switch takes a
     few hundred right-hand sides, where ``Λ``'s own took tens of thousands for the same
-    ‖z̃‖ (the counts: docs/performance.md)."""
+    ‖z̃‖, and fewer than twice those of the same fleet with adaptation off: the solver's
+    steps there are the loop's, not the law's (the counts: docs/performance.md)."""
     sc = parse_scenario(generate_scenario(26))
     calls = []
     derivative = Controller.derivative
@@ -312,4 +313,9 @@ def test_continuous_solver_steps_are_not_cut_by_the_information(monkeypatch):
 
     monkeypatch.setattr(Controller, "derivative", spy)
     simulate(sc, time="continuous", duration=22.5)
-    assert 0 < sum(calls) < 3000
+    adaptive = sum(calls)
+    assert 0 < adaptive < 3000
+    times = []
+    simulate(sc, time="continuous", duration=22.5, adaptation=False, progress=times.append)
+    fixed = sum(1 for t in times if t >= 22.0)
+    assert adaptive < 2 * fixed
