@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Adaptation on generated scenarios nobody tuned (issue #12): per scenario and as a distribution.
 
-    python bench/bench_adaptation.py --count 30 --seed 0 [--modes continuous,sampled] [--jobs 2]
+    python bench/bench_adaptation.py --count 30 --seed 0 [--modes continuous,sampled,fixed]
 
 Runs the scenarios of seeds ``S .. S+count-1`` (:mod:`formation_control.core.generator`,
 ``Gamma: auto``) in continuous time and sampled at 1 kHz (the ROS scheme) and prints,
