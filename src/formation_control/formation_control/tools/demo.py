@@ -278,6 +278,8 @@ def run(args, scenario) -> int:
                 if rc is None:
                     continue
                 if rc != 0 and not (c.name not in waited_for and (sup_done or phase == "finished")):
+                    if sigs.received:  # it came during the wait: this exit is the stop's
+                        break
                     progress.newline()
                     group.stop()
                     raise DemoError(
