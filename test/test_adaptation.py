@@ -312,10 +312,9 @@ def test_continuous_solver_steps_are_not_cut_by_the_information(monkeypatch):
         return derivative(self, state, out, adaptation, **kw)
 
     monkeypatch.setattr(Controller, "derivative", spy)
-    simulate(sc, time="continuous", duration=22.5)
-    adaptive = sum(calls)
-    assert 0 < adaptive < 3000
-    times = []
-    simulate(sc, time="continuous", duration=22.5, adaptation=False, progress=times.append)
-    fixed = sum(1 for t in times if t >= 22.0)
+    times = {True: [], False: []}  # one progress call per right-hand side, both runs alike
+    simulate(sc, time="continuous", duration=22.5, progress=times[True].append)
+    assert 0 < sum(calls) < 3000
+    simulate(sc, time="continuous", duration=22.5, adaptation=False, progress=times[False].append)
+    adaptive, fixed = (sum(1 for t in times[a] if t >= 22.0) for a in (True, False))
     assert adaptive < 2 * fixed
